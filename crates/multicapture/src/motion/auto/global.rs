@@ -14,6 +14,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use rayon::prelude::*;
+
 use super::plane::Plane;
 
 /// Which global model is fitted per capture.
@@ -264,9 +266,38 @@ impl Affine {
 #[derive(Debug, Clone)]
 pub(crate) struct TemplateLevel {
     pub t: Plane,
-    pub gr: Plane,
-    pub gc: Plane,
+    /// `(t, d/drow, d/dcol)` per pixel, interleaved so that one bilinear
+    /// lookup of the Gauss-Newton loop reads all three from the same place
+    pub tg: Vec<[f32; 3]>,
     pub centre: (f64, f64),
+}
+
+impl TemplateLevel {
+    /// Bilinear samples of the template and its two gradients at `(r, c)`
+    /// (the same arithmetic as [`Plane::sample`] on each), `None` outside
+    /// the level or where any of them is NaN.
+    #[inline]
+    fn sample(&self, r: f64, c: f64) -> Option<[f32; 3]> {
+        let (rows, cols) = (self.t.rows, self.t.cols);
+        if !(r >= 0.0 && r <= (rows - 1) as f64 && c >= 0.0 && c <= (cols - 1) as f64) {
+            return None;
+        }
+        let r0 = (r as usize).min(rows.saturating_sub(2));
+        let c0 = (c as usize).min(cols.saturating_sub(2));
+        let fr = (r - r0 as f64) as f32;
+        let fc = (c - c0 as f64) as f32;
+        let r1 = (r0 + 1).min(rows - 1);
+        let c1 = (c0 + 1).min(cols - 1);
+        let (v00, v01) = (self.tg[r0 * cols + c0], self.tg[r0 * cols + c1]);
+        let (v10, v11) = (self.tg[r1 * cols + c0], self.tg[r1 * cols + c1]);
+        let mut out = [0.0f32; 3];
+        for (k, o) in out.iter_mut().enumerate() {
+            let top = v00[k] + (v01[k] - v00[k]) * fc;
+            let bottom = v10[k] + (v11[k] - v10[k]) * fc;
+            *o = top + (bottom - top) * fr;
+        }
+        (!(out[0] + out[1] + out[2]).is_nan()).then_some(out)
+    }
 }
 
 /// Builds the template pyramid with `levels` levels (finest first).
@@ -275,12 +306,13 @@ pub(crate) fn template_pyramid(t: Plane, levels: usize) -> Vec<TemplateLevel> {
     let mut out = Vec::with_capacity(levels);
     for p in t.pyramid(levels) {
         let (gr, gc) = p.gradient();
-        out.push(TemplateLevel {
-            t: p,
-            gr,
-            gc,
-            centre,
-        });
+        let tg = p
+            .data
+            .iter()
+            .zip(gr.data.iter().zip(&gc.data))
+            .map(|(&t, (&r, &c))| [t, r, c])
+            .collect();
+        out.push(TemplateLevel { t: p, tg, centre });
         centre = ((centre.0 - 0.5) / 2.0, (centre.1 - 0.5) / 2.0);
     }
     out
@@ -451,6 +483,11 @@ pub(crate) struct Registration {
     pub information: [[f64; 6]; 6],
 }
 
+/// Rows per block of the Gauss-Newton sums: blocks are summed in parallel
+/// and then in block order, so the result does not depend on the thread
+/// count.
+const GN_BLOCK_ROWS: usize = 16;
+
 /// One IRLS Gauss-Newton step for the inverse map `v` (an additive increment
 /// of its parameters, as an [`Affine`] whose `a` holds the linear-part
 /// increment) and the undamped normal matrix, `None` when the normal
@@ -465,43 +502,56 @@ fn gauss_newton_step(
     s: &RegSettings,
 ) -> Option<(Affine, [[f64; 6]; 6])> {
     const M: usize = 6;
-    let mut h = [[0.0f64; M]; M];
-    let mut g = [0.0f64; M];
     let (cr, cc) = tl.centre;
     let m = s.kind.parameters();
-    for r in 0..im.rows {
-        let yr = r as f64 - cr;
-        for c in 0..im.cols {
-            let x = im.data[r * im.cols + c];
-            if x.is_nan() {
-                continue;
-            }
-            let yc = c as f64 - cc;
-            let (tr, tc) = v.apply(yr, yc);
-            let (tr, tc) = (tr + cr, tc + cc);
-            let t = tl.t.sample(tr, tc);
-            let gr = tl.gr.sample(tr, tc);
-            let gc = tl.gc.sample(tr, tc);
-            if t.is_nan() || gr.is_nan() || gc.is_nan() {
-                continue;
-            }
-            let e = f64::from(x - t);
-            let var = noise.variance(t, level);
-            let z = e / var.sqrt();
-            let wt = huber_weight(z, s.huber_k) / var;
-            let (gr, gc) = (f64::from(gr), f64::from(gc));
-            let j: [f64; M] = match s.kind {
-                GlobalModelKind::Translation => [gr, gc, 0.0, 0.0, 0.0, 0.0],
-                // rotation generator: dr = -theta * c, dc = theta * r
-                GlobalModelKind::Euclidean => [gc * yr - gr * yc, gr, gc, 0.0, 0.0, 0.0],
-                _ => [gr * yr, gr * yc, gr, gc * yr, gc * yc, gc],
-            };
-            for a in 0..m {
-                let wa = wt * j[a];
-                g[a] += wa * e;
-                for b in 0..=a {
-                    h[a][b] += wa * j[b];
+    let block = |b: usize| -> ([[f64; M]; M], [f64; M]) {
+        let mut h = [[0.0f64; M]; M];
+        let mut g = [0.0f64; M];
+        for r in b * GN_BLOCK_ROWS..((b + 1) * GN_BLOCK_ROWS).min(im.rows) {
+            let yr = r as f64 - cr;
+            for c in 0..im.cols {
+                let x = im.data[r * im.cols + c];
+                if x.is_nan() {
+                    continue;
                 }
+                let yc = c as f64 - cc;
+                let (tr, tc) = v.apply(yr, yc);
+                let Some([t, gr, gc]) = tl.sample(tr + cr, tc + cc) else {
+                    continue;
+                };
+                let e = f64::from(x - t);
+                let var = noise.variance(t, level);
+                let z = e / var.sqrt();
+                let wt = huber_weight(z, s.huber_k) / var;
+                let (gr, gc) = (f64::from(gr), f64::from(gc));
+                let j: [f64; M] = match s.kind {
+                    GlobalModelKind::Translation => [gr, gc, 0.0, 0.0, 0.0, 0.0],
+                    // rotation generator: dr = -theta * c, dc = theta * r
+                    GlobalModelKind::Euclidean => [gc * yr - gr * yc, gr, gc, 0.0, 0.0, 0.0],
+                    _ => [gr * yr, gr * yc, gr, gc * yr, gc * yc, gc],
+                };
+                for a in 0..m {
+                    let wa = wt * j[a];
+                    g[a] += wa * e;
+                    for b in 0..=a {
+                        h[a][b] += wa * j[b];
+                    }
+                }
+            }
+        }
+        (h, g)
+    };
+    let blocks: Vec<([[f64; M]; M], [f64; M])> = (0..im.rows.div_ceil(GN_BLOCK_ROWS))
+        .into_par_iter()
+        .map(block)
+        .collect();
+    let mut h = [[0.0f64; M]; M];
+    let mut g = [0.0f64; M];
+    for (bh, bg) in &blocks {
+        for a in 0..m {
+            g[a] += bg[a];
+            for b in 0..=a {
+                h[a][b] += bh[a][b];
             }
         }
     }

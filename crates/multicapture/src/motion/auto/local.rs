@@ -65,9 +65,16 @@ struct Ctx<'a> {
 /// the variance of independent pixel noise.
 #[inline]
 pub(crate) fn bilinear_variance_factor(fr: f64, fc: f64) -> f64 {
-    let fr = fr - fr.floor();
-    let fc = fc - fc.floor();
+    let fr = fraction(fr);
+    let fc = fraction(fc);
     ((1.0 - fr).powi(2) + fr * fr) * ((1.0 - fc).powi(2) + fc * fc)
+}
+
+/// `x - floor(x)`, without the `floor` call (slow on baseline x86-64).
+#[inline]
+fn fraction(x: f64) -> f64 {
+    let f = x - (x as i64) as f64;
+    if f < 0.0 { f + 1.0 } else { f }
 }
 
 impl Ctx<'_> {

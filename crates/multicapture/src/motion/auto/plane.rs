@@ -40,8 +40,10 @@ impl Plane {
         if !(r >= 0.0 && r <= rmax && c >= 0.0 && c <= cmax) {
             return f32::NAN;
         }
-        let r0 = (r.floor() as usize).min(self.rows.saturating_sub(2));
-        let c0 = (c.floor() as usize).min(self.cols.saturating_sub(2));
+        // `r, c >= 0` here, so truncation is the floor (and much cheaper
+        // than the `floor` call it replaces on baseline x86-64)
+        let r0 = (r as usize).min(self.rows.saturating_sub(2));
+        let c0 = (c as usize).min(self.cols.saturating_sub(2));
         let fr = (r - r0 as f64) as f32;
         let fc = (c - c0 as f64) as f32;
         let r1 = (r0 + 1).min(self.rows - 1);
