@@ -361,6 +361,10 @@ pub(crate) struct RegSettings {
     /// The coarsest pyramid level used (0 = full resolution only, for a
     /// start that is already within a pixel).
     pub coarsest: usize,
+    /// Every `k`-th pixel of each row of the finest level is used, and every
+    /// `max(1, k / 4^l)`-th of level `l`, from a phase that is scrambled from
+    /// row to row ([`lattice_phase`]); 1 uses all.
+    pub pixel_stride: usize,
 }
 
 /// Fits the warp `W` with `I(W(x)) ~ T(x)` from `init` (absolute, finest level)
@@ -407,8 +411,17 @@ pub(crate) fn register(
             (tl.t.rows as f64 / 2.0).max(1.0),
             (tl.t.cols as f64 / 2.0).max(1.0),
         );
-        for _ in 0..s.max_iterations {
-            let Some((mut step, h)) = gauss_newton_step(tl, im, level, noise, &v, s) else {
+        // a coarse level only has to bring the warp into the next level's
+        // basin: where its bilinear loss makes the iterations dither, more
+        // of them buy nothing
+        let iterations = if level > 0 {
+            s.max_iterations.min(MAX_COARSE_ITERATIONS)
+        } else {
+            s.max_iterations
+        };
+        for _ in 0..iterations {
+            let Some((mut step, h, step_z2)) = gauss_newton_step(tl, im, level, noise, &v, s)
+            else {
                 break;
             };
             // At most one pixel (of this level) per step: a weakly textured
@@ -455,7 +468,7 @@ pub(crate) fn register(
                 })
                 .fold(0.0, f64::max);
             v = next;
-            if moved < s.tolerance_px {
+            if moved < s.tolerance_px || step_z2 < CONVERGED_STEP_Z2 {
                 break;
             }
         }
@@ -483,6 +496,28 @@ pub(crate) struct Registration {
     pub information: [[f64; 6]; 6],
 }
 
+/// Gauss-Newton iterations at most on a level coarser than the finest.
+const MAX_COARSE_ITERATIONS: usize = 8;
+
+/// A Gauss-Newton step whose squared length in the metric of the Fisher
+/// information (`d' H d`, in squared standard deviations of the fitted
+/// parameters) is below this has converged: a tenth of a standard deviation
+/// is far inside the noise, and the iterations of a bilinear-interpolated
+/// loss would only dither around the optimum beyond it.
+const CONVERGED_STEP_Z2: f64 = 0.01;
+
+/// The first column of row `r` in the `stride` lattice of
+/// [`RegSettings::pixel_stride`]: a hash of the row, so that the lattice
+/// cannot line up with pixel-aligned structure in the scene (a chart whose
+/// period divides the stride would otherwise be seen at one phase only, and
+/// the bilinear template, flat on one side of every edge and interpolated
+/// across it on the other, would bias the fit).
+#[inline]
+fn lattice_phase(r: usize, stride: usize) -> usize {
+    let h = (r as u64 ^ 0x5851_F42D_4C95_7F2D).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    ((h >> 32) % stride as u64) as usize
+}
+
 /// Rows per block of the Gauss-Newton sums: blocks are summed in parallel
 /// and then in block order, so the result does not depend on the thread
 /// count.
@@ -490,8 +525,8 @@ const GN_BLOCK_ROWS: usize = 16;
 
 /// One IRLS Gauss-Newton step for the inverse map `v` (an additive increment
 /// of its parameters, as an [`Affine`] whose `a` holds the linear-part
-/// increment) and the undamped normal matrix, `None` when the normal
-/// equations are singular.
+/// increment), the undamped normal matrix and the step's squared length in
+/// its metric (`d' H d`); `None` when the normal equations are singular.
 #[allow(clippy::needless_range_loop)] // matrix code reads clearer with indices
 fn gauss_newton_step(
     tl: &TemplateLevel,
@@ -500,16 +535,18 @@ fn gauss_newton_step(
     noise: NoiseModel,
     v: &Affine,
     s: &RegSettings,
-) -> Option<(Affine, [[f64; 6]; 6])> {
+) -> Option<(Affine, [[f64; 6]; 6], f64)> {
     const M: usize = 6;
     let (cr, cc) = tl.centre;
     let m = s.kind.parameters();
+    let stride = (s.pixel_stride >> (2 * level).min(63)).max(1);
     let block = |b: usize| -> ([[f64; M]; M], [f64; M]) {
         let mut h = [[0.0f64; M]; M];
         let mut g = [0.0f64; M];
         for r in b * GN_BLOCK_ROWS..((b + 1) * GN_BLOCK_ROWS).min(im.rows) {
             let yr = r as f64 - cr;
-            for c in 0..im.cols {
+            let first = lattice_phase(r, stride);
+            for c in (first..im.cols).step_by(stride) {
                 let x = im.data[r * im.cols + c];
                 if x.is_nan() {
                     continue;
@@ -573,6 +610,9 @@ fn gauss_newton_step(
         row[a] += if translation { 1.0 } else { 1e6 };
     }
     let d = solve(&mut h, &mut g, m)?;
+    let step_z2: f64 = (0..m)
+        .map(|a| (0..m).map(|b| d[a] * information[a][b] * d[b]).sum::<f64>())
+        .sum();
     let step = match s.kind {
         GlobalModelKind::Translation => Affine {
             a: [[0.0, 0.0], [0.0, 0.0]],
@@ -587,7 +627,7 @@ fn gauss_newton_step(
             b: [d[2], d[5]],
         },
     };
-    Some((step, information))
+    Some((step, information, step_z2))
 }
 
 /// Solves the leading `m x m` system `h x = g` by Gaussian elimination with

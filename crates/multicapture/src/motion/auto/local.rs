@@ -102,14 +102,45 @@ impl Ctx<'_> {
     /// Huber loss of group `j` over the rectangle, scaled to the full pixel
     /// count; infinite when under half of it has data.
     fn loss(&self, j: usize, rect: Rect, v: [f64; 2]) -> f64 {
-        let f = bilinear_variance_factor(v[0], v[1]);
         let mut sum = 0.0;
         let mut n = 0usize;
-        for r in rect.r0..rect.r1 {
-            for c in rect.c0..rect.c1 {
-                if let Some((z, _)) = self.z(j, r, c, v, f) {
-                    sum += huber_loss(z, self.huber_k);
+        if v[0].fract() == 0.0 && v[1].fract() == 0.0 && v[0].abs() < 1e9 && v[1].abs() < 1e9 {
+            // whole-pixel shift: the reference is read at its own pixels
+            // (the same values `z` would interpolate, without the lookups)
+            let (rows, cols) = (self.reference.rows as isize, self.reference.cols as isize);
+            let (vr, vc) = (v[0] as isize, v[1] as isize);
+            let (comp, vscale) = (&self.comp[j], &self.vscale[j]);
+            let (noise, ref_noise) = (self.noise[j], self.ref_noise);
+            for r in rect.r0..rect.r1 {
+                let sr = r as isize - vr;
+                if !(0..rows).contains(&sr) {
+                    continue;
+                }
+                for c in rect.c0..rect.c1 {
+                    let sc = c as isize - vc;
+                    if !(0..cols).contains(&sc) {
+                        continue;
+                    }
+                    let i = r * comp.cols + c;
+                    let x = comp.data[i];
+                    let t = self.reference.data[(sr * cols + sc) as usize];
+                    if x.is_nan() || t.is_nan() {
+                        continue;
+                    }
+                    let var =
+                        f64::from(vscale.data[i]) * noise.variance(t, 0) + ref_noise.variance(t, 0);
+                    sum += huber_loss(f64::from(x - t) / var.sqrt(), self.huber_k);
                     n += 1;
+                }
+            }
+        } else {
+            let f = bilinear_variance_factor(v[0], v[1]);
+            for r in rect.r0..rect.r1 {
+                for c in rect.c0..rect.c1 {
+                    if let Some((z, _)) = self.z(j, r, c, v, f) {
+                        sum += huber_loss(z, self.huber_k);
+                        n += 1;
+                    }
                 }
             }
         }
@@ -356,6 +387,11 @@ pub(crate) fn estimate(
             }
         }
         field = next;
+        // Nothing accepted: the field is zero and stays zero (the next
+        // reference is this one), so the iteration has reached its fixed point.
+        if !accepted.contains(&true) {
+            break;
+        }
 
         // New reference: the compensated mean of all groups.
         let mut refp = Plane::filled(rows, cols, f32::NAN);

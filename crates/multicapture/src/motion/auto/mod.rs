@@ -400,24 +400,28 @@ pub fn estimate_motion(
         alpha: 1.0 / nf,
         beta: per_capture_read / nf,
     };
-    // The smallest group whose translation bound against `tmpl` meets the target.
-    let choose_group = |tmpl: &Plane, tnoise: NoiseModel| -> usize {
+    // The smallest group whose translation bound against `tmpl` meets the
+    // target, and the pixel stride of its fits (see `fit_stride`).
+    let choose_group = |tmpl: &Plane, tnoise: NoiseModel| -> (usize, usize) {
         let (gr, gc) = tmpl.gradient();
         let max_g = (n / 2).max(1);
+        let crb = |g: usize| {
+            let m = data.group_noise(&Group { a: 0, b: g });
+            translation_crb(
+                tmpl,
+                &gr,
+                &gc,
+                (0, rows, 0, cols),
+                |t| m.variance(t, 0) + tnoise.variance(t, 0),
+                |t| tnoise.variance(t, 0),
+            )
+        };
         (1..=max_g)
-            .find(|&g| {
-                let m = data.group_noise(&Group { a: 0, b: g });
-                let crb = translation_crb(
-                    tmpl,
-                    &gr,
-                    &gc,
-                    (0, rows, 0, cols),
-                    |t| m.variance(t, 0) + tnoise.variance(t, 0),
-                    |t| tnoise.variance(t, 0),
-                );
-                crb <= opts.target_global_px
+            .map(|g| (g, crb(g)))
+            .find(|&(_, b)| b <= opts.target_global_px)
+            .map_or((max_g, 1), |(g, b)| {
+                (g, fit_stride(b, opts.target_global_px))
             })
-            .unwrap_or(max_g)
     };
     let levels = opts.pyramid_levels.unwrap_or_else(|| {
         let mut l = 1;
@@ -431,20 +435,23 @@ pub fn estimate_motion(
     // `regroup`, the group size is chosen again after the first pass.
     let run = |kind: GlobalModelKind,
                groups: Vec<Group>,
+               stride: usize,
                init: Vec<GlobalModel>,
                regroup: bool,
                passes: usize,
                warm: bool|
      -> GlobalFit {
+        let mut stride = stride;
         // The first pass of a fit from scratch runs coarse to fine; later
         // passes (and fits that start from an earlier one) start within a
         // fraction of a pixel and use the full resolution only.
-        let settings_for = |coarse: bool| RegSettings {
+        let settings_for = |coarse: bool, pixel_stride: usize| RegSettings {
             kind,
             huber_k: opts.huber_k,
             max_iterations: if coarse { 20 } else { 8 },
             tolerance_px: 2e-3,
             coarsest: if coarse { levels - 1 } else { 0 },
+            pixel_stride,
         };
         let mut coarse = !warm;
         let pyramids = |groups: &[Group]| -> Vec<Vec<Plane>> {
@@ -469,7 +476,7 @@ pub fn estimate_motion(
             } else {
                 mask_outlier_tiles(&template, &images, &noise, tnoise, &warps)
             };
-            let settings = settings_for(coarse);
+            let settings = settings_for(coarse, stride);
             coarse = false;
             let from_scratch = pass == 0 && settings.coarsest > 0;
             let tpyr = template_pyramid(fit_template, settings.coarsest + 1);
@@ -495,7 +502,7 @@ pub fn estimate_motion(
                     &noise,
                     &data,
                     &settings,
-                    &settings_for(false),
+                    &settings_for(false, stride),
                     opts.huber_k,
                 );
                 let loss = |f: &[global::Registration]| {
@@ -542,8 +549,9 @@ pub fn estimate_motion(
             // The first template is blurred by the motion itself; with the
             // sharp compensated one a smaller group may meet the target.
             if pass == 1 && regroup {
-                let g2 = choose_group(&template, tnoise);
+                let (g2, stride2) = choose_group(&template, tnoise);
                 if g2 < groups[0].size() {
+                    stride = stride2;
                     let new_groups = make_groups(n, g2);
                     warps = new_groups
                         .iter()
@@ -563,14 +571,16 @@ pub fn estimate_motion(
         }
         GlobalFit {
             groups,
+            stride,
             warps,
             fits,
             template,
         }
     };
-    let first_group = opts
-        .global_group
-        .unwrap_or_else(|| choose_group(&mean_all, static_noise));
+    let (first_group, first_stride) = match opts.global_group {
+        Some(g) => (g, 1),
+        None => choose_group(&mean_all, static_noise),
+    };
     let first_groups = make_groups(n, first_group);
     let mut chosen: Option<GlobalFit> = None;
     if opts.model != GlobalModelKind::None && first_groups.len() >= 2 {
@@ -582,6 +592,7 @@ pub fn estimate_motion(
         let translation = run(
             GlobalModelKind::Translation,
             first_groups,
+            first_stride,
             vec![GlobalModel::identity(); m],
             opts.global_group.is_none(),
             opts.passes,
@@ -592,6 +603,7 @@ pub fn estimate_motion(
             let rich = run(
                 opts.model,
                 translation.groups.clone(),
+                translation.stride,
                 translation.warps.clone(),
                 false,
                 opts.passes.min(2),
@@ -749,6 +761,26 @@ pub fn estimate_motion(
     })
 }
 
+/// The largest raster stride of the pixels a global registration uses
+/// (every `k`-th pixel in raster order; see [`RegSettings::pixel_stride`]).
+const MAX_FIT_STRIDE: usize = 16;
+
+/// The raster stride `k` of the pixels used by a group's registrations when
+/// all pixels would give the translation bound `crb_px` against a target of
+/// `target_px`: the information of a fixed lattice subsample falls as `1 / k`,
+/// so every `k`-th pixel gives `crb sqrt(k)`; `k` is the largest stride that
+/// keeps that within `target / sqrt(2)` (data beyond the precision target
+/// buys nothing but cost). The lattice does not depend on the data, so the
+/// fit stays unbiased and its information (for the Wald tests) is that of
+/// the pixels used.
+fn fit_stride(crb_px: f64, target_px: f64) -> usize {
+    if !(crb_px > 0.0 && crb_px.is_finite()) {
+        return 1;
+    }
+    let k = 0.5 * (target_px / crb_px).powi(2);
+    (k.floor() as usize).clamp(1, MAX_FIT_STRIDE)
+}
+
 /// Side (pixels) of the tiles that the global fit may leave out as outliers.
 const OUTLIER_TILE: usize = 8;
 
@@ -872,21 +904,18 @@ fn track_groups(
             _ => GlobalModel::lerp(&fits[j - 2].warp, &fits[j - 1].warp, 2.0),
         };
         let tpyr = template_pyramid(template.clone(), coarse.coarsest + 1);
-        let candidates = [
-            global::register(&tpyr, &images[j], nm, &init, coarse),
-            global::register(&tpyr, &images[j], nm, &init, fine),
-        ];
-        let best = candidates
-            .into_iter()
-            .map(|f| {
-                (
-                    group_loss(&template, tnoise, &images[j][0], noise[j], &f.warp, huber_k),
-                    f,
-                )
-            })
-            .min_by(|a, b| a.0.total_cmp(&b.0))
-            .map(|(_, f)| f)
-            .expect("two candidates");
+        let candidate = |settings: &RegSettings| {
+            let f = global::register(&tpyr, &images[j], nm, &init, settings);
+            let loss = group_loss(&template, tnoise, &images[j][0], noise[j], &f.warp, huber_k);
+            (loss, f)
+        };
+        let (from_coarse, from_fine) = rayon::join(|| candidate(coarse), || candidate(fine));
+        // the coarse-to-fine fit wins ties
+        let best = if from_fine.0 < from_coarse.0 {
+            from_fine.1
+        } else {
+            from_coarse.1
+        };
         fits.push(best);
     }
     fits
@@ -908,24 +937,33 @@ fn group_loss(
         return f64::INFINITY;
     };
     let cols = img.cols;
-    let mut loss = 0.0;
-    let mut count = 0usize;
-    for r in 0..img.rows {
-        for c in 0..cols {
-            let x = img.data[r * cols + c];
-            let (tr, tc) = inverse.apply(r as f64, c as f64);
-            let t = template.sample(tr, tc);
-            if x.is_nan() || t.is_nan() {
-                continue;
+    // per row (loss, count), summed in row order: the same bits on any
+    // thread count
+    let per_row: Vec<(f64, usize)> = (0..img.rows)
+        .into_par_iter()
+        .map(|r| {
+            let mut loss = 0.0;
+            let mut count = 0usize;
+            for c in 0..cols {
+                let x = img.data[r * cols + c];
+                let (tr, tc) = inverse.apply(r as f64, c as f64);
+                let t = template.sample(tr, tc);
+                if x.is_nan() || t.is_nan() {
+                    continue;
+                }
+                // the template's noise as scaled by its interpolation: a loss
+                // that ignored it would favour fractional positions on noise
+                let var = noise.variance(t, 0)
+                    + local::bilinear_variance_factor(tr, tc) * tnoise.variance(t, 0);
+                loss += global::huber_loss(f64::from(x - t) / var.sqrt(), huber_k);
+                count += 1;
             }
-            // the template's noise as scaled by its interpolation: a loss
-            // that ignored it would favour fractional positions on noise
-            let var = noise.variance(t, 0)
-                + local::bilinear_variance_factor(tr, tc) * tnoise.variance(t, 0);
-            loss += global::huber_loss(f64::from(x - t) / var.sqrt(), huber_k);
-            count += 1;
-        }
-    }
+            (loss, count)
+        })
+        .collect();
+    let (loss, count) = per_row
+        .iter()
+        .fold((0.0, 0usize), |a, b| (a.0 + b.0, a.1 + b.1));
     // Scaled to all pixels: a warp must not lower its loss by moving pixels
     // off the template; under half of them left is no fit.
     let total = img.rows * cols;
@@ -1038,6 +1076,8 @@ fn wald_significant(fits: &[global::Registration], idx: &[usize], sigma: f64) ->
 /// The outcome of one global fit.
 struct GlobalFit {
     groups: Vec<Group>,
+    /// the pixel stride of its registrations (see `fit_stride`)
+    stride: usize,
     /// per group, referred to capture 1
     warps: Vec<GlobalModel>,
     /// per group, the last pass's registrations (before the referral)
