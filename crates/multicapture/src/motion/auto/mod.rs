@@ -402,7 +402,7 @@ pub fn estimate_motion(
     };
     // The smallest group whose translation bound against `tmpl` meets the
     // target, and the pixel stride of its fits (see `fit_stride`).
-    let choose_group = |tmpl: &Plane, tnoise: NoiseModel| -> (usize, usize) {
+    let choose_group = |tmpl: &Plane, tnoise: NoiseModel, min_g: usize| -> (usize, usize) {
         let (gr, gc) = tmpl.gradient();
         let max_g = (n / 2).max(1);
         let crb = |g: usize| {
@@ -416,7 +416,7 @@ pub fn estimate_motion(
                 |t| tnoise.variance(t, 0),
             )
         };
-        (1..=max_g)
+        (min_g.min(max_g)..=max_g)
             .map(|g| (g, crb(g)))
             .find(|&(_, b)| b <= opts.target_global_px)
             .map_or((max_g, 1), |(g, b)| {
@@ -549,7 +549,7 @@ pub fn estimate_motion(
             // The first template is blurred by the motion itself; with the
             // sharp compensated one a smaller group may meet the target.
             if pass == 1 && regroup {
-                let (g2, stride2) = choose_group(&template, tnoise);
+                let (g2, stride2) = choose_group(&template, tnoise, 1);
                 if g2 < groups[0].size() {
                     stride = stride2;
                     let new_groups = make_groups(n, g2);
@@ -577,9 +577,12 @@ pub fn estimate_motion(
             template,
         }
     };
+    // The first pass (from scratch, with tracking) runs on at most
+    // `MAX_FIRST_PASS_GROUPS` groups: it only has to find the motion, which
+    // the regrouping after it then resolves capture by capture.
     let (first_group, first_stride) = match opts.global_group {
         Some(g) => (g, 1),
-        None => choose_group(&mean_all, static_noise),
+        None => choose_group(&mean_all, static_noise, n.div_ceil(MAX_FIRST_PASS_GROUPS)),
     };
     let first_groups = make_groups(n, first_group);
     let mut chosen: Option<GlobalFit> = None;
@@ -760,6 +763,9 @@ pub fn estimate_motion(
         tile_px: tile,
     })
 }
+
+/// Groups at most in the first pass of a global fit (see `estimate_motion`).
+const MAX_FIRST_PASS_GROUPS: usize = 8;
 
 /// The largest raster stride of the pixels a global registration uses
 /// (every `k`-th pixel in raster order; see [`RegSettings::pixel_stride`]).
