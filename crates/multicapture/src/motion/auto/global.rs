@@ -342,6 +342,22 @@ pub(crate) fn huber_weight(z: f64, k: f64) -> f64 {
     if a <= k { 1.0 } else { k / a }
 }
 
+/// [`huber_weight`] from `z^2`: the square root only in the tails.
+#[inline]
+pub(crate) fn huber_weight_z2(z2: f64, k: f64) -> f64 {
+    if z2 <= k * k { 1.0 } else { k / z2.sqrt() }
+}
+
+/// [`huber_loss`] from `z^2`: the square root only in the tails.
+#[inline]
+pub(crate) fn huber_loss_z2(z2: f64, k: f64) -> f64 {
+    if z2 <= k * k {
+        z2
+    } else {
+        2.0 * k * z2.sqrt() - k * k
+    }
+}
+
 /// The Huber loss, scaled to equal `z^2` in the quadratic part (so that sums
 /// of it are chi-square like).
 #[inline]
@@ -557,9 +573,8 @@ fn gauss_newton_step(
                     continue;
                 };
                 let e = f64::from(x - t);
-                let var = noise.variance(t, level);
-                let z = e / var.sqrt();
-                let wt = huber_weight(z, s.huber_k) / var;
+                let inv_var = 1.0 / noise.variance(t, level);
+                let wt = huber_weight_z2(e * e * inv_var, s.huber_k) * inv_var;
                 let (gr, gc) = (f64::from(gr), f64::from(gc));
                 let j: [f64; M] = match s.kind {
                     GlobalModelKind::Translation => [gr, gc, 0.0, 0.0, 0.0, 0.0],

@@ -961,7 +961,7 @@ fn group_loss(
                 // that ignored it would favour fractional positions on noise
                 let var = noise.variance(t, 0)
                     + local::bilinear_variance_factor(tr, tc) * tnoise.variance(t, 0);
-                loss += global::huber_loss(f64::from(x - t) / var.sqrt(), huber_k);
+                loss += global::huber_loss_z2(f64::from(x - t).powi(2) / var, huber_k);
                 count += 1;
             }
             (loss, count)
