@@ -280,20 +280,31 @@ impl Prepared {
         let (n, rows, cols) = (stack.captures(), stack.rows(), stack.cols());
         let sat = stack.meta().saturation_e();
         let mut q = vec![Plane::filled(rows, cols, 0.0); n + 1];
-        let mut inc = vec![0.0; n];
-        let mut well = vec![0.0; n + 1];
-        let mut cum = vec![0.0; n + 1];
-        for r in 0..rows {
-            for c in 0..cols {
-                stack.pixel_increments_e(r, c, &mut inc, &mut well);
-                let mut saturated = false;
-                for k in 1..=n {
-                    cum[k] = cum[k - 1] + inc[k - 1];
-                    saturated |= sat.is_some_and(|s| well[k] >= s);
-                    q[k].data[r * cols + c] = if saturated { f32::NAN } else { cum[k] as f32 };
-                }
+        // row r of every plane Q_1..Q_N, filled in parallel over rows
+        let mut row_planes: Vec<Vec<&mut [f32]>> =
+            (0..rows).map(|_| Vec::with_capacity(n)).collect();
+        for plane in q[1..].iter_mut() {
+            for (r, row) in plane.data.chunks_mut(cols.max(1)).enumerate() {
+                row_planes[r].push(row);
             }
         }
+        row_planes
+            .into_par_iter()
+            .enumerate()
+            .for_each(|(r, mut planes)| {
+                let mut inc = vec![0.0; n];
+                let mut well = vec![0.0; n + 1];
+                for c in 0..cols {
+                    stack.pixel_increments_e(r, c, &mut inc, &mut well);
+                    let mut saturated = false;
+                    let mut cum = 0.0;
+                    for k in 1..=n {
+                        cum += inc[k - 1];
+                        saturated |= sat.is_some_and(|s| well[k] >= s);
+                        planes[k - 1][c] = if saturated { f32::NAN } else { cum as f32 };
+                    }
+                }
+            });
         Prepared {
             q,
             rows,
