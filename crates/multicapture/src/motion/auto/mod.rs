@@ -276,6 +276,7 @@ struct Prepared {
 }
 
 impl Prepared {
+    #[allow(clippy::needless_range_loop)] // one pixel index into all N planes
     fn new(stack: &CaptureStack) -> Prepared {
         let (n, rows, cols) = (stack.captures(), stack.rows(), stack.cols());
         let sat = stack.meta().saturation_e();
