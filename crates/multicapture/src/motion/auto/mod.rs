@@ -614,7 +614,14 @@ pub fn estimate_motion(
             false,
         );
         let sig_t = wald_significant(&translation.fits, &[0, 1], opts.significance_sigma);
-        if opts.model != GlobalModelKind::Translation {
+        let extra: &[usize] = if opts.model == GlobalModelKind::Euclidean {
+            &[0]
+        } else {
+            &[0, 1, 3, 4]
+        };
+        if opts.model != GlobalModelKind::Translation
+            && rich_model_may_help(&data, &translation, opts.model, extra, moving_noise, opts)
+        {
             let rich = run(
                 opts.model,
                 translation.groups.clone(),
@@ -624,11 +631,6 @@ pub fn estimate_motion(
                 opts.passes.min(2),
                 true,
             );
-            let extra: &[usize] = if opts.model == GlobalModelKind::Euclidean {
-                &[0]
-            } else {
-                &[0, 1, 3, 4]
-            };
             // The Wald test assumes noise-limited fits; a rich fit that went
             // astray (a model mismatch such as a static frame around a moving
             // scene) can jitter "significantly" while fitting worse. The rich
@@ -1089,6 +1091,54 @@ fn wald_significant(fits: &[global::Registration], idx: &[usize], sigma: f64) ->
     }
     let dof = (k * (fits.len() - 1)) as f64;
     stat > dof + sigma * (2.0 * dof).sqrt()
+}
+
+/// How far below `significance_sigma` the pre-test of
+/// [`rich_model_may_help`] sets its threshold (it may only let through
+/// more fits than the full test would keep, never fewer).
+const PRETEST_MARGIN_SIGMA: f64 = 2.0;
+
+/// A cheap pre-test of the richer global model: one Gauss-Newton step of
+/// `kind` per group from the translation fit, against the translation's
+/// compensated template, gives one-step estimates of the extra parameters
+/// (asymptotically as efficient as the full fit when the translation fit is
+/// consistent); the full fit of `kind` is only worth running when their
+/// variation over the groups passes the Wald test of [`wald_significant`]
+/// at `significance_sigma - PRETEST_MARGIN_SIGMA`. A rotation that changes
+/// over the exposure passes by far; on a scene the translation explains,
+/// this costs one iteration per group instead of two passes of the rich fit.
+fn rich_model_may_help(
+    data: &Prepared,
+    translation: &GlobalFit,
+    kind: GlobalModelKind,
+    extra: &[usize],
+    tnoise: NoiseModel,
+    opts: &AutoMotionOptions,
+) -> bool {
+    let settings = RegSettings {
+        kind,
+        huber_k: opts.huber_k,
+        max_iterations: 1,
+        tolerance_px: 0.0,
+        coarsest: 0,
+        pixel_stride: translation.stride,
+    };
+    let tpyr = template_pyramid(translation.template.clone(), 1);
+    let one_step: Vec<global::Registration> = (0..translation.groups.len())
+        .into_par_iter()
+        .map(|j| {
+            let g = &translation.groups[j];
+            let m = data.group_noise(g);
+            let nm = NoiseModel {
+                alpha: m.alpha + tnoise.alpha,
+                beta: m.beta + tnoise.beta,
+            };
+            let img = vec![data.group_mean(g)];
+            global::register(&tpyr, &img, nm, &translation.warps[j], &settings)
+        })
+        .collect();
+    let sigma = (opts.significance_sigma - PRETEST_MARGIN_SIGMA).max(0.0);
+    wald_significant(&one_step, extra, sigma)
 }
 
 /// The outcome of one global fit.
