@@ -25,13 +25,18 @@
 //!    average out in it entirely), the first pass is also run by tracking,
 //!    each group against the compensated mean of the earlier ones from the
 //!    extrapolated motion; the tracked start is kept where its robust loss is
-//!    lower by more than chance. The motion is kept only if the groups' fitted
+//!    lower by more than chance. That first pass runs on at most 8 groups (it
+//!    only has to find the motion); the group size is then chosen again on the
+//!    sharp compensated template, down to single captures. The motion is kept only if the groups' fitted
 //!    parameters differ by more than their noise (a Wald test with `m (J - 1)`
 //!    degrees of freedom), so a static scene gives exactly zero; a richer
 //!    model (rotation, affine) must pass the same test on its extra
 //!    parameters *and* lower the robust loss below the translation's by more
 //!    than its extra parameters would by chance (a fit that went astray can
-//!    jitter "significantly" while fitting worse).
+//!    jitter "significantly" while fitting worse). The rich fit is only run
+//!    when a one-step estimate of its extra parameters (one Gauss-Newton step
+//!    per group from the translation) passes the same Wald test at a lower
+//!    threshold.
 //! 3. **Local residual motion** where the data demand it: tiles matched on the
 //!    globally compensated group means, penalised toward the predicted vector,
 //!    sub-pixel refined, accepted by a likelihood-ratio test, then assigned per
@@ -48,13 +53,22 @@
 //! is seen at `(r, c) + displacement[k, r, c]` during capture `k + 1`.
 //!
 //! # Cost
-//! Linear in pixels x captures for the global stage (a few IRLS iterations per
-//! pyramid level and group; coarse levels cost 1/4 each) and in pixels x
-//! groups x `(2 radius + 1)^2` for the local stage; the motion magnitude
-//! enters only through the pyramid depth (capture-to-capture motion up to
-//! about `2^(levels-1)` pixels is caught by the pyramid; the local search
-//! follows an object by `radius` pixels per group beyond its extrapolated
-//! velocity).
+//! The global stage costs, per pass, one Gauss-Newton sum per iteration,
+//! pyramid level and group over the pixels it uses, plus a few full-image
+//! passes per group (template, outlier mask, losses). Data beyond the
+//! precision target buys nothing: each registration uses every `k`-th pixel
+//! of a row-scrambled lattice, `k` (1 to 16) chosen so that the Cramer-Rao
+//! bound of the subsample still meets the target (`fit_stride`), so on a
+//! large or bright image the Gauss-Newton sums grow more slowly than the
+//! pixel count. Iterations stop at a tenth of a standard deviation. Groups
+//! are `N / g`, so the cost grows with captures only as fast as the
+//! groups the SNR allows. The local stage costs pixels x groups x
+//! `(2 radius + 1)^2` per pass (passes end when no tile is accepted). The
+//! motion magnitude enters only through the pyramid depth (capture-to-capture
+//! motion up to about `2^(levels-1)` pixels is caught by the pyramid; the
+//! local search follows an object by `radius` pixels per group beyond its
+//! extrapolated velocity). Sums are formed over fixed row blocks and added
+//! in order, so the field has the same bits on any thread count.
 //!
 //! # Saturation
 //! A pixel whose well reaches the saturation level has no data from that read

@@ -688,3 +688,33 @@ impl Progress for StageTimer {
         eprintln!("  {:>7.0} ms finish", self.0.elapsed().as_secs_f64() * 1e3);
     }
 }
+
+/// The field is a deterministic function of the stack: every parallel sum
+/// is formed over fixed blocks and added in order, so one thread and two
+/// give the same bits (here on a sub-pixel translation, which runs the
+/// global fit with its tracking and regrouping, the rich-model pre-test and
+/// the local stage).
+#[test]
+fn same_field_bits_whatever_the_thread_count() {
+    let scene = sharp_texture(64 + 2 * MARGIN, 64 + 2 * MARGIN, 5);
+    let pos: Vec<[f64; 2]> = (0..8).map(|k| [0.3 * k as f64, -0.2 * k as f64]).collect();
+    let syn = synthesize(&scene, 64, 64, 8, &Motion::Global(translations(&pos)), 6);
+    let in_pool = |threads: usize| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(|| estimate_motion(&syn.stack, &AutoMotionOptions::default(), &NoProgress))
+            .unwrap()
+    };
+    let (one, two) = (in_pool(1), in_pool(2));
+    assert!(one.global_significant);
+    let bits = |m: &AutoMotion| {
+        m.displacement
+            .iter()
+            .map(|v| v.to_bits())
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(bits(&one), bits(&two));
+    assert_eq!(one.local_mask, two.local_mask);
+}
