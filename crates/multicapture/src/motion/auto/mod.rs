@@ -25,9 +25,7 @@
 //!    average out in it entirely), the first pass is also run by tracking,
 //!    each group against the compensated mean of the earlier ones from the
 //!    extrapolated motion; the tracked start is kept where its robust loss is
-//!    lower by more than chance. That first pass runs on at most 8 groups (it
-//!    only has to find the motion); the group size is then chosen again on the
-//!    sharp compensated template, down to single captures. The motion is kept only if the groups' fitted
+//!    lower by more than chance. The motion is kept only if the groups' fitted
 //!    parameters differ by more than their noise (a Wald test with `m (J - 1)`
 //!    degrees of freedom), so a static scene gives exactly zero; a richer
 //!    model (rotation, affine) must pass the same test on its extra
@@ -428,7 +426,7 @@ pub fn estimate_motion(
     };
     // The smallest group whose translation bound against `tmpl` meets the
     // target, and the pixel stride of its fits (see `fit_stride`).
-    let choose_group = |tmpl: &Plane, tnoise: NoiseModel, min_g: usize| -> (usize, usize) {
+    let choose_group = |tmpl: &Plane, tnoise: NoiseModel| -> (usize, usize) {
         let (gr, gc) = tmpl.gradient();
         let max_g = (n / 2).max(1);
         let crb = |g: usize| {
@@ -442,7 +440,7 @@ pub fn estimate_motion(
                 |t| tnoise.variance(t, 0),
             )
         };
-        (min_g.min(max_g)..=max_g)
+        (1..=max_g)
             .map(|g| (g, crb(g)))
             .find(|&(_, b)| b <= opts.target_global_px)
             .map_or((max_g, 1), |(g, b)| {
@@ -575,7 +573,7 @@ pub fn estimate_motion(
             // The first template is blurred by the motion itself; with the
             // sharp compensated one a smaller group may meet the target.
             if pass == 1 && regroup {
-                let (g2, stride2) = choose_group(&template, tnoise, 1);
+                let (g2, stride2) = choose_group(&template, tnoise);
                 if g2 < groups[0].size() {
                     stride = stride2;
                     let new_groups = make_groups(n, g2);
@@ -603,12 +601,14 @@ pub fn estimate_motion(
             template,
         }
     };
-    // The first pass (from scratch, with tracking) runs on at most
-    // `MAX_FIRST_PASS_GROUPS` groups: it only has to find the motion, which
-    // the regrouping after it then resolves capture by capture.
+    // (A first pass on fewer, larger groups would be cheaper, but a group
+    // whose captures straddle a whole-pixel step of a fine periodic texture
+    // averages the texture out, and the fit locks onto an alias: measured on
+    // the paper's checker, rmse 59 instead of 1.5. The smallest group that
+    // meets the target is also the least blurred.)
     let (first_group, first_stride) = match opts.global_group {
         Some(g) => (g, 1),
-        None => choose_group(&mean_all, static_noise, n.div_ceil(MAX_FIRST_PASS_GROUPS)),
+        None => choose_group(&mean_all, static_noise),
     };
     let first_groups = make_groups(n, first_group);
     let mut chosen: Option<GlobalFit> = None;
@@ -791,9 +791,6 @@ pub fn estimate_motion(
         tile_px: tile,
     })
 }
-
-/// Groups at most in the first pass of a global fit (see `estimate_motion`).
-const MAX_FIRST_PASS_GROUPS: usize = 8;
 
 /// The largest raster stride of the pixels a global registration uses
 /// (every `k`-th pixel in raster order; see [`RegSettings::pixel_stride`]).

@@ -718,3 +718,21 @@ fn same_field_bits_whatever_the_thread_count() {
     assert_eq!(bits(&one), bits(&two));
     assert_eq!(one.local_mask, two.local_mask);
 }
+
+/// Regression (Table 1's `auto motion + blue` on the checker, rmse 59
+/// instead of 1.5): the paper's setup on its checker chart, whole-pixel
+/// steps of a high-contrast periodic texture. A first global pass on
+/// groups larger than the SNR needs (a speed-up tried once) averaged the
+/// checker out inside groups that straddle a step and locked onto an alias.
+#[test]
+fn paper_checker_whole_pixel_steps() {
+    use crate::simulate::{Chart, SceneSpec, SimConfig, simulate};
+    let cfg = SimConfig::paper_setup(SceneSpec::Chart(Chart::Checker), 60, 60, 1);
+    let sim = simulate(&cfg, &NoProgress).unwrap();
+    let truth = crate::pipeline::truth_displacement(&sim.stack, None).unwrap();
+    let est = estimate_motion(&sim.stack, &AutoMotionOptions::default(), &NoProgress).unwrap();
+    let e = epe(&est.displacement, &truth, None);
+    let z = epe(&Array4::<f32>::zeros(truth.dim()), &truth, None);
+    eprintln!("| paper checker, linear 4,4 | {e:.4} | {z:.3} |");
+    assert!(e < 0.05 && e < z / 20.0, "EPE {e} (zero field {z})");
+}
