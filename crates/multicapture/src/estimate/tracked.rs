@@ -115,8 +115,12 @@ pub struct TrackedOptions {
     /// End a track where a sample's standardized prediction residual exceeds
     /// this many standard deviations (`None`: keep every sample).
     pub jump_sigma: Option<f64>,
-    /// Samples the jump test needs before it starts (an estimate from fewer
-    /// is too noisy to test against).
+    /// Samples admitted before the jump test starts (default 1: the second
+    /// sample is tested against the first). The residual is standardized
+    /// with the variance of the estimate it is tested against, so its
+    /// false-alarm rate does not depend on how many samples that estimate
+    /// has; waiting longer only lets an occluder that arrives early (capture
+    /// 2 or 3) into the average.
     pub jump_min_samples: usize,
 }
 
@@ -125,7 +129,7 @@ impl Default for TrackedOptions {
         TrackedOptions {
             sampling: Sampling::Nearest,
             jump_sigma: None,
-            jump_min_samples: 2,
+            jump_min_samples: 1,
         }
     }
 }
@@ -1027,27 +1031,47 @@ mod tests {
         reconstruct_tracked(&stack, zero.view(), &opts, &NoProgress).unwrap()
     }
 
-    #[test]
-    fn jump_test_ends_a_track_at_an_occluder() {
-        // From capture 9 on an occluder 4x brighter covers every pixel.
+    /// From capture `from` on an occluder 4x brighter covers every pixel of a
+    /// static row: the track ends there, and what it keeps estimates the
+    /// first surface.
+    fn assert_track_ends_at_occluder(from: usize, seed: u64) {
         let cols = 4000;
-        let rec = static_row_with_jump_test(cols, 5, |_, k| if k <= 8 { 400.0 } else { 1600.0 });
+        let rec =
+            static_row_with_jump_test(cols, seed, |_, k| if k < from { 400.0 } else { 1600.0 });
         let kept: Vec<u16> = rec.kept_reads.iter().copied().collect();
-        // The jump (1200 e- against ~85 e- of noise) is caught at capture 9.
-        let at_jump = kept.iter().filter(|&&k| k == 8).count() as f64 / cols as f64;
-        assert!(at_jump > 0.99, "{at_jump}");
+        // The jump (1200 e- against ~85 e- of noise, or ~120 e- against a
+        // one-sample estimate) is caught at capture `from`.
+        let before = (from - 1) as u16;
+        let at_jump = kept.iter().filter(|&&k| k == before).count() as f64 / cols as f64;
+        assert!(at_jump > 0.99, "from {from}: {at_jump}");
         // The estimate is that of the first surface: 400 e- per capture * 16.
         let est: Vec<f64> = rec
             .image_dv
             .iter()
             .zip(&kept)
-            .filter(|(_, k)| **k == 8)
+            .filter(|(_, k)| **k == before)
             .map(|(v, _)| f64::from(*v) / 16.0)
             .collect();
         let (m, var) = crate::estimate::testutil::mean_var(&est);
         let se = (var / est.len() as f64).sqrt();
         // Selection by the test could bias; within 5 se (+0.5 e- slack).
-        assert!((m - 400.0).abs() < 5.0 * se + 0.5, "{m} (se {se})");
+        assert!(
+            (m - 400.0).abs() < 5.0 * se + 0.5,
+            "from {from}: {m} (se {se})"
+        );
+    }
+
+    #[test]
+    fn jump_test_ends_a_track_at_an_occluder() {
+        assert_track_ends_at_occluder(9, 5);
+    }
+
+    /// An occluder that arrives during capture 2 (the leading edge of a
+    /// moving object) is caught by the very first test, against the
+    /// one-sample estimate: the track keeps capture 1 alone.
+    #[test]
+    fn jump_test_ends_a_track_at_an_occluder_from_capture_2() {
+        assert_track_ends_at_occluder(2, 6);
     }
 
     #[test]
@@ -1055,9 +1079,10 @@ mod tests {
         let cols = 20000;
         let rec = static_row_with_jump_test(cols, 9, |c, _| (c % 7) as f64 * 300.0);
         let count = |f: &dyn Fn(u16) -> bool| rec.kept_reads.iter().filter(|&&k| f(k)).count();
-        // A lone 4-sigma failure drops one sample: 13 tests per pixel at a
-        // two-sided p = 6.3e-5 give ~8e-4 of the pixels; the binomial sd at
-        // 20000 pixels is 2e-4, so 3e-3 is far above chance.
+        // A lone 4-sigma failure drops one sample: 15 tests per pixel (the
+        // second sample on) at a two-sided p = 6.3e-5 give ~9.5e-4 of the
+        // pixels; the binomial sd at 20000 pixels is 2.2e-4, so 3e-3 is far
+        // above chance.
         let one_dropped = count(&|k| k < 16) as f64 / cols as f64;
         assert!(one_dropped < 3e-3, "false alarms {one_dropped}");
         // Ending a track needs two tail events (a failure and its next
@@ -1066,6 +1091,9 @@ mod tests {
         // neighbouring samples), 90x rarer than a lone drop. At most 5 of
         // 20000 bounds the rate at 2.5e-4 (P(> 5) ~ 1e-7 at the measured rate).
         let ended = count(&|k| k < 15);
+        eprintln!(
+            "no jump: {one_dropped} of the tracks lose a sample, {ended} of {cols} end early"
+        );
         assert!(ended <= 5, "{ended} tracks ended without a jump");
     }
 
