@@ -10,7 +10,7 @@
 //! | `--estimator` | motion used | what it is |
 //! |---|---|---|
 //! | `first`, `last`, `liu` | none (per pixel) | single captures; Liu & El Gamal |
-//! | `blue` | none, paper, oracle, auto | the optimal tracked estimator ([`crate::estimate::tracked`]) |
+//! | `blue` | none, paper, oracle, auto | the optimal tracked estimator ([`crate::estimate::tracked`]), jump test on ([`JUMP_SIGMA`]) |
 //! | `paper` | none, paper, oracle | the paper's `qModifier` + (2.2.15), faithful |
 
 use ndarray::{Array3, Array4, ArrayView4};
@@ -26,9 +26,18 @@ use crate::progress::Progress;
 use crate::stack::{CaptureStack, MotionTruth};
 use crate::tracks::Track;
 
-/// Threshold of the jump test along estimated tracks, standard deviations
-/// (see [`crate::estimate::tracked`]): two-sided false-alarm rate 6.3e-5 per
+/// Threshold of the jump test along every track (estimated, the paper's or
+/// the truth motion), standard deviations (see
+/// [`crate::estimate::tracked`]): two-sided false-alarm rate 6.3e-5 per
 /// sample, about 1e-3 per 16-capture track.
+///
+/// Truth motion needs it as much as estimated motion: the truth field of a
+/// moving object says where each background point is, not that the object
+/// hides it from some capture on. On `reproduce motion`'s object case
+/// (seeds 1-2) `oracle + blue` without the test averages the object's charge
+/// into every background pixel it later covers (98% of its squared error),
+/// 27.97 / 29.16 / 33.90 dB on dead-leaves / cameraman / lena; with it
+/// (tested from the second sample) 42.9 / 43.1 / 42.1 dB.
 pub const JUMP_SIGMA: f64 = 4.0;
 
 /// Where the motion comes from.
@@ -188,8 +197,11 @@ pub fn reconstruct(
                 }
                 MotionMethod::None => unreachable!("handled above"),
             };
+            // The jump test with every motion, the truth included: true
+            // motion says where a point is, not whether it is visible there
+            // (a moving object covers the background behind its leading edge).
             let tracked = TrackedOptions {
-                jump_sigma: (motion == MotionMethod::Auto).then_some(JUMP_SIGMA),
+                jump_sigma: Some(JUMP_SIGMA),
                 ..TrackedOptions::default()
             };
             let mut reconstruction =
