@@ -293,10 +293,27 @@ fn sweep(samples: &[Sample], shot_e2: f64, noise: &TrackNoise) -> ChainStats {
     chain.st
 }
 
+/// How many failures in a row, against one estimate from `k` samples, make
+/// a jump ([`admit_samples`]). Residuals tested against the same estimate
+/// share its error: with `k` equally weighted samples their correlation is
+/// `1 / (k + 1)`, so two same-side 4-sigma failures have probability
+/// 4.9e-7 at `k = 1` (correlation 1/2), 9.7e-8 at `k = 2`, 3.8e-8 at
+/// `k = 3`, 2.9e-9 at `k = 15` (Gaussian orthant probabilities;
+/// independent tails: 1.0e-9). A one-sample estimate therefore needs a
+/// third failure (4.2e-8, the level of two failures at `k = 3`): else one
+/// first sample that is a 4 to 5 sigma outlier ends its track at that
+/// sample (seen: 1 pixel of the 30000 of `reproduce table1`'s lena over
+/// seeds 1-3, 57 levels off). An occluder lasts: the extra sample costs it
+/// nothing.
+fn persistence_needed(k: usize) -> usize {
+    if k <= 1 { 3 } else { 2 }
+}
+
 /// The jump test: copies into `kept` the samples to use. A sample whose
 /// standardized residual exceeds `sigma` is a *jump* when the next sample
-/// also exceeds it, on the same side, against the same estimate: then the
-/// track ends before it (another surface covers the point, or the motion
+/// (the next two after a one-sample estimate: [`persistence_needed`]) also
+/// exceeds it, on the same side, against the same estimate, or when the
+/// track ends first: then the track ends before it (another surface covers the point, or the motion
 /// is wrong from there on). A lone failure is an outlier: that sample alone
 /// is dropped and the track goes on. Requiring persistence makes ending a
 /// clean track a rare event (two tail events in a row) while a real change
@@ -319,18 +336,20 @@ fn admit_samples(
             && let Some(z) = chain.residual(step)
             && z.abs() > sigma
         {
-            // Test the next sample against the same estimate, as if this one
-            // were skipped (then it has no common read with the previous).
-            let persists = samples.get(i + 1).is_some_and(|next| {
-                let skipped = Chain {
-                    prev: None,
-                    ..chain
-                };
+            // Test the next samples against the same estimate, each as if
+            // the ones before it were skipped (then it has no common read
+            // with the previous).
+            let skipped = Chain {
+                prev: None,
+                ..chain
+            };
+            let later = &samples[i + 1..samples.len().min(i + persistence_needed(chain.st.len))];
+            let persists = later.iter().all(|next| {
                 skipped
                     .residual(skipped.step(next, shot_e2, noise))
                     .is_some_and(|z2| z2.abs() > sigma && z2.signum() == z.signum())
             });
-            if persists || i + 1 == samples.len() {
+            if persists {
                 break;
             }
             i += 1;
