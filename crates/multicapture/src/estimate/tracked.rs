@@ -60,6 +60,9 @@
 //! u_k^2 Var(mu_{k-1}))`. Where `|z_k|` exceeds the threshold the track ends
 //! there: charge from another surface (an occluder, a wrong vector) is not
 //! averaged in, unless the failure is a lone outlier: see [`admit_samples`].
+//! The test starts at the second sample (against the one-sample estimate),
+//! so an occluder that arrives in capture 2 is caught; what the track keeps
+//! is always its segment that contains capture 1 (the reference time).
 //! This is the jump detection of ramp fitting for cosmic rays.
 //!
 //! # Saturation

@@ -37,8 +37,10 @@
 //! full exposure), `liu` (per pixel, stops at motion or saturation),
 //! `none + blue` (the per-pixel BLUE, no motion), `oracle + blue` (the truth
 //! motion: the paper's perfect vectors for whole-pixel global motion, else
-//! the simulator's dense truth; [`crate::pipeline::truth_displacement`]) and
-//! `auto + blue` ([`crate::motion::auto`], jump test, static preference).
+//! the simulator's dense truth; [`crate::pipeline::truth_displacement`];
+//! jump test, which ends a background point's track where the object covers
+//! it) and `auto + blue` ([`crate::motion::auto`], jump test, static
+//! preference).
 //! `best single capture` is, per seed, whichever of `first` and `last` has
 //! the higher PSNR.
 //!
