@@ -37,7 +37,7 @@ use crate::tracks::Track;
 /// (seeds 1-2) `oracle + blue` without the test averages the object's charge
 /// into every background pixel it later covers (98% of its squared error),
 /// 27.97 / 29.16 / 33.90 dB on dead-leaves / cameraman / lena; with it
-/// (tested from the second sample) 42.9 / 43.1 / 42.1 dB.
+/// (tested from the second sample) 42.56 / 42.74 / 42.06 dB.
 pub const JUMP_SIGMA: f64 = 4.0;
 
 /// Where the motion comes from.
