@@ -5,10 +5,15 @@
 //! pure camera shake) gives `C_j(x) ~ T(x)` everywhere. Per tile and group
 //! we look for the residual displacement `v_j` with `C_j(x + v_j) ~ R(x)`:
 //!
-//! 1. integer search around a predicted vector (pass 0: the previous
-//!    interval's vector, extrapolated; later passes: the previous pass) of the
-//!    Huber loss of the noise-normalised residual plus a penalty
-//!    `lambda |v - v_pred|^2`, `lambda` in the same chi-square units;
+//! 1. integer search around a predicted vector of the Huber loss of the
+//!    noise-normalised residual plus a penalty `lambda |v - v_pred|^2`,
+//!    `lambda` in the same chi-square units. Pass 0 tracks each tile from
+//!    group to group: group `j` against the mean of groups `0..j` pulled back
+//!    along the tile's vectors, around the vector extrapolated from the two
+//!    before (a moving object is sharp there; in the mean of all groups it is
+//!    smeared along its whole path), and judges the trajectory against the
+//!    leave-one-out mean of the other groups pulled along it by whole pixels;
+//!    later passes search around the previous pass's vectors;
 //! 2. sub-pixel refinement by penalised Gauss-Newton on the bilinear residual;
 //! 3. a likelihood-ratio test: the tile keeps its vectors only if they lower
 //!    the chi-square-like loss by more than chance would (`2 (J - 1)` degrees
@@ -18,8 +23,9 @@
 //!    boundaries, occlusions), biased toward the global model;
 //! 5. a new reference `R`: the mean of the `C_j` pulled back along the field.
 //!
-//! Pass 0 uses the globally compensated mean of all groups as the reference,
-//! later passes the locally compensated one (template <-> motion iteration);
+//! Pass 0 tests "no residual motion" against the globally compensated mean
+//! of all groups, later passes against the locally compensated one
+//! (template <-> motion iteration);
 //! the residuals compare each group image at its own pixels with the
 //! interpolated reference, so that interpolation does not change their noise.
 
@@ -58,6 +64,9 @@ struct Ctx<'a> {
     ref_gr: &'a Plane,
     ref_gc: &'a Plane,
     ref_noise: NoiseModel,
+    /// When set, group `j` is compared with `reference_of[j]` instead of
+    /// `reference` (in `loss` only; `match_group` uses `reference`).
+    reference_of: Option<&'a [Plane]>,
     huber_k: f64,
 }
 
@@ -89,7 +98,9 @@ impl Ctx<'_> {
         if x.is_nan() {
             return None;
         }
-        let t = self.reference.sample(r as f64 - v[0], c as f64 - v[1]);
+        let t = self
+            .reference_for(j)
+            .sample(r as f64 - v[0], c as f64 - v[1]);
         if t.is_nan() {
             return None;
         }
@@ -97,6 +108,12 @@ impl Ctx<'_> {
             + ref_factor * self.ref_noise.variance(t, 0);
         let e = f64::from(x - t);
         Some((e / var.sqrt(), var))
+    }
+
+    /// The reference group `j` is compared with.
+    #[inline]
+    fn reference_for(&self, j: usize) -> &Plane {
+        self.reference_of.map_or(self.reference, |r| &r[j])
     }
 
     /// Huber loss of group `j` over the rectangle, scaled to the full pixel
@@ -107,7 +124,8 @@ impl Ctx<'_> {
         if v[0].fract() == 0.0 && v[1].fract() == 0.0 && v[0].abs() < 1e9 && v[1].abs() < 1e9 {
             // whole-pixel shift: the reference is read at its own pixels
             // (the same values `z` would interpolate, without the lookups)
-            let (rows, cols) = (self.reference.rows as isize, self.reference.cols as isize);
+            let reference = self.reference_for(j);
+            let (rows, cols) = (reference.rows as isize, reference.cols as isize);
             let (vr, vc) = (v[0] as isize, v[1] as isize);
             let (comp, vscale) = (&self.comp[j], &self.vscale[j]);
             let (noise, ref_noise) = (self.noise[j], self.ref_noise);
@@ -123,7 +141,7 @@ impl Ctx<'_> {
                     }
                     let i = r * comp.cols + c;
                     let x = comp.data[i];
-                    let t = self.reference.data[(sr * cols + sc) as usize];
+                    let t = reference.data[(sr * cols + sc) as usize];
                     if x.is_nan() || t.is_nan() {
                         continue;
                     }
@@ -222,6 +240,183 @@ impl Ctx<'_> {
     }
 }
 
+/// Pass-0 trajectories of the tiles, found by tracking: group 0 defines the
+/// coordinates (its vectors are 0), and group `j` is matched against the
+/// mean of groups `0..j` pulled back along their tiles' vectors, around the
+/// vector extrapolated from the two before (for group 1, around 0 with twice
+/// the radius). A moving object is sharp in that running mean, while the
+/// mean of all groups blurs it along its whole path (half the path away
+/// from the first group's position, and smeared).
+fn track_tiles(
+    comp: &[Plane],
+    vscale: &[Plane],
+    noise: &[NoiseModel],
+    rects: &[Rect],
+    tile: usize,
+    tcols: usize,
+    s: &LocalSettings,
+) -> Vec<Vec<[f64; 2]>> {
+    let groups = comp.len();
+    let (rows, cols) = (comp[0].rows, comp[0].cols);
+    let mut traj = vec![vec![[0.0f64, 0.0]; groups]; rects.len()];
+    let mut sum = RunningSum::new(rows, cols);
+    sum.add(&comp[0], |_| [0.0, 0.0], tile, tcols);
+    for j in 1..groups {
+        let reference = sum.mean();
+        let (ref_gr, ref_gc) = reference.gradient();
+        // the mean of `j` group means: variances add with weight 1 / j^2
+        let jf = j as f64;
+        let ref_noise = NoiseModel {
+            alpha: noise[..j].iter().map(|m| m.alpha).sum::<f64>() / (jf * jf),
+            beta: noise[..j].iter().map(|m| m.beta).sum::<f64>() / (jf * jf),
+        };
+        let ctx = Ctx {
+            comp,
+            vscale,
+            noise,
+            reference: &reference,
+            ref_gr: &ref_gr,
+            ref_gc: &ref_gc,
+            ref_noise,
+            reference_of: None,
+            huber_k: s.huber_k,
+        };
+        let found: Vec<[f64; 2]> = rects
+            .par_iter()
+            .enumerate()
+            .map(|(t, &rect)| {
+                let lambda = s.penalty_scale * (2.0 * rect.len() as f64).sqrt();
+                let v = &traj[t];
+                let (pred, radius) = if j == 1 {
+                    ([0.0, 0.0], 2 * s.radius)
+                } else {
+                    let (a, b) = (v[j - 1], v[j - 2]);
+                    ([2.0 * a[0] - b[0], 2.0 * a[1] - b[1]], s.radius)
+                };
+                ctx.match_group(j, rect, pred, radius, lambda)
+            })
+            .collect();
+        for (t, v) in found.into_iter().enumerate() {
+            traj[t][j] = v;
+        }
+        sum.add(&comp[j], |t| traj[t][j], tile, tcols);
+    }
+    traj
+}
+
+/// For each group `j`, the mean of the other groups pulled back to the
+/// reference coordinates along their tiles' pass-0 vectors rounded to whole
+/// pixels: the template a trajectory is judged against. Leaving group `j`
+/// out keeps its own noise out of the template it is compared with, and
+/// whole-pixel pulls keep the template's noise that of a plain mean of
+/// `J - 1` groups (interpolating it at fractional vectors would smooth its
+/// noise below the model and flatter every trajectory on a flat scene).
+fn leave_one_out_references(
+    comp: &[Plane],
+    traj: &[Vec<[f64; 2]>],
+    tile: usize,
+    tcols: usize,
+) -> Vec<Plane> {
+    let groups = comp.len();
+    let (rows, cols) = (comp[0].rows, comp[0].cols);
+    let pulled: Vec<Plane> = (0..groups)
+        .into_par_iter()
+        .map(|j| {
+            let mut p = Plane::filled(rows, cols, f32::NAN);
+            for r in 0..rows {
+                for c in 0..cols {
+                    let v = traj[(r / tile) * tcols + c / tile][j];
+                    p.data[r * cols + c] =
+                        comp[j].sample(r as f64 + v[0].round(), c as f64 + v[1].round());
+                }
+            }
+            p
+        })
+        .collect();
+    let mut sum = vec![0.0f64; rows * cols];
+    let mut count = vec![0u32; rows * cols];
+    for p in &pulled {
+        for (i, &x) in p.data.iter().enumerate() {
+            if !x.is_nan() {
+                sum[i] += f64::from(x);
+                count[i] += 1;
+            }
+        }
+    }
+    pulled
+        .par_iter()
+        .map(|p| {
+            let mut out = Plane::filled(rows, cols, f32::NAN);
+            for (i, o) in out.data.iter_mut().enumerate() {
+                let (s, n) = if p.data[i].is_nan() {
+                    (sum[i], count[i])
+                } else {
+                    (sum[i] - f64::from(p.data[i]), count[i] - 1)
+                };
+                if n > 0 {
+                    *o = (s / f64::from(n)) as f32;
+                }
+            }
+            out
+        })
+        .collect()
+}
+
+/// Sums of group means pulled back to the reference coordinates along
+/// per-tile vectors: `R(x) = mean_j C_j(x + v_j(tile of x))`.
+struct RunningSum {
+    cols: usize,
+    sum: Vec<f64>,
+    count: Vec<u32>,
+}
+
+impl RunningSum {
+    fn new(rows: usize, cols: usize) -> Self {
+        RunningSum {
+            cols,
+            sum: vec![0.0; rows * cols],
+            count: vec![0; rows * cols],
+        }
+    }
+
+    /// Adds `plane` seen along `vector(tile index)`.
+    fn add(
+        &mut self,
+        plane: &Plane,
+        vector: impl Fn(usize) -> [f64; 2] + Sync,
+        tile: usize,
+        tcols: usize,
+    ) {
+        let cols = self.cols;
+        self.sum
+            .par_chunks_mut(cols)
+            .zip(self.count.par_chunks_mut(cols))
+            .enumerate()
+            .for_each(|(r, (srow, nrow))| {
+                for (c, (s, n)) in srow.iter_mut().zip(nrow.iter_mut()).enumerate() {
+                    let v = vector((r / tile) * tcols + c / tile);
+                    let x = plane.sample(r as f64 + v[0], c as f64 + v[1]);
+                    if !x.is_nan() {
+                        *s += f64::from(x);
+                        *n += 1;
+                    }
+                }
+            });
+    }
+
+    /// The mean so far (NaN where nothing was added).
+    fn mean(&self) -> Plane {
+        let rows = self.sum.len() / self.cols.max(1);
+        let mut out = Plane::filled(rows, self.cols, f32::NAN);
+        for (o, (&s, &n)) in out.data.iter_mut().zip(self.sum.iter().zip(&self.count)) {
+            if n > 0 {
+                *o = (s / f64::from(n)) as f32;
+            }
+        }
+        out
+    }
+}
+
 #[derive(Debug, Clone, Copy)]
 struct Rect {
     r0: usize,
@@ -273,6 +468,7 @@ pub(crate) fn estimate(
     let dof = 2.0 * (groups as f64 - 1.0);
     let threshold = dof + s.significance_sigma * (2.0 * dof).sqrt();
 
+    let rects: Vec<Rect> = (0..trows * tcols).map(rect_of).collect();
     let mut reference = reference;
     let mut traj: Vec<Vec<[f64; 2]>> = vec![vec![[0.0, 0.0]; groups]; trows * tcols];
     let mut field = zero_field();
@@ -286,8 +482,35 @@ pub(crate) fn estimate(
             ref_gr: &ref_gr,
             ref_gc: &ref_gc,
             ref_noise,
+            reference_of: None,
             huber_k: s.huber_k,
         };
+        // Pass 0: every tile tracked from group to group (`track_tiles`);
+        // a trajectory is then judged against the groups' mean compensated
+        // along it (`tracked_ctx`), "no residual motion" against the
+        // globally compensated reference (`ctx`): each model with its own
+        // template, as in the likelihood-ratio test of the later passes.
+        let tracked = (pass == 0).then(|| {
+            let t = track_tiles(comp, vscale, noise, &rects, tile, tcols, s);
+            let loo = leave_one_out_references(comp, &t, tile, tcols);
+            (t, loo)
+        });
+        // the mean of `J - 1` groups
+        let loo_noise = {
+            let jf = groups as f64;
+            let m = (jf - 1.0).max(1.0);
+            NoiseModel {
+                alpha: noise.iter().map(|x| x.alpha).sum::<f64>() / jf / m,
+                beta: noise.iter().map(|x| x.beta).sum::<f64>() / jf / m,
+            }
+        };
+        let tracked_ctx = tracked.as_ref().map(|(_, loo)| Ctx {
+            ref_noise: loo_noise,
+            reference_of: Some(loo),
+            // only `loss` is used with this context
+            ..ctx
+        });
+        let cand_ctx = tracked_ctx.as_ref().unwrap_or(&ctx);
         // (trajectory, accepted) per tile
         let fitted: Vec<(Vec<[f64; 2]>, bool)> = (0..trows * tcols)
             .into_par_iter()
@@ -295,25 +518,8 @@ pub(crate) fn estimate(
                 let rect = rect_of(t);
                 let lambda = s.penalty_scale * (2.0 * rect.len() as f64).sqrt();
                 let mut v = vec![[0.0f64, 0.0]; groups];
-                if pass == 0 {
-                    // The reference is the globally compensated mean: a moving
-                    // object is blurred along its path there, so the first
-                    // group may sit up to half the path away; later groups
-                    // follow from the extrapolated previous vectors.
-                    for j in 0..groups {
-                        let (pred, radius) = match j {
-                            0 => ([0.0, 0.0], 2 * s.radius),
-                            1 => (v[0], s.radius),
-                            _ => {
-                                let p = v[j - 1];
-                                (
-                                    [2.0 * p[0] - v[j - 2][0], 2.0 * p[1] - v[j - 2][1]],
-                                    s.radius,
-                                )
-                            }
-                        };
-                        v[j] = ctx.match_group(j, rect, pred, radius, lambda);
-                    }
+                if let Some((t_traj, _)) = &tracked {
+                    v.clone_from(&t_traj[t]);
                 } else {
                     for (j, vj) in v.iter_mut().enumerate() {
                         *vj = ctx.match_group(j, rect, traj[t][j], 1, lambda);
@@ -322,7 +528,7 @@ pub(crate) fn estimate(
                 // likelihood-ratio test against "no residual motion"
                 let mut gain = 0.0;
                 for (j, &vj) in v.iter().enumerate() {
-                    gain += ctx.loss(j, rect, [0.0, 0.0]) - ctx.loss(j, rect, vj);
+                    gain += ctx.loss(j, rect, [0.0, 0.0]) - cand_ctx.loss(j, rect, vj);
                 }
                 let accepted = gain.is_finite() && gain > threshold;
                 (v, accepted)
@@ -360,13 +566,13 @@ pub(crate) fn estimate(
                 if cands.is_empty() {
                     return None;
                 }
-                let cost = |v: &dyn Fn(usize) -> [f64; 2]| -> f64 {
-                    (0..groups).map(|j| ctx.loss(j, win, v(j))).sum()
+                let cost = |cx: &Ctx, v: &dyn Fn(usize) -> [f64; 2]| -> f64 {
+                    (0..groups).map(|j| cx.loss(j, win, v(j))).sum()
                 };
-                let base = cost(&|_| [0.0, 0.0]);
+                let base = cost(&ctx, &|_| [0.0, 0.0]);
                 let mut best: Option<(f64, usize)> = None;
                 for &t in &cands {
-                    let cst = cost(&|j| traj[t][j]);
+                    let cst = cost(cand_ctx, &|j| traj[t][j]);
                     if cst.is_finite() && best.is_none_or(|b| cst < b.0) {
                         best = Some((cst, t));
                     }
