@@ -65,8 +65,9 @@ struct Ctx<'a> {
     ref_gc: &'a Plane,
     ref_noise: NoiseModel,
     /// When set, group `j` is compared with `reference_of[j]` instead of
-    /// `reference` (in `loss` only; `match_group` uses `reference`).
+    /// `reference`, with the gradients `grads_of[j]` when those are set.
     reference_of: Option<&'a [Plane]>,
+    grads_of: Option<&'a [(Plane, Plane)]>,
     huber_k: f64,
 }
 
@@ -114,6 +115,13 @@ impl Ctx<'_> {
     #[inline]
     fn reference_for(&self, j: usize) -> &Plane {
         self.reference_of.map_or(self.reference, |r| &r[j])
+    }
+
+    /// The gradients of the reference group `j` is compared with.
+    #[inline]
+    fn grads_for(&self, j: usize) -> (&Plane, &Plane) {
+        self.grads_of
+            .map_or((self.ref_gr, self.ref_gc), |g| (&g[j].0, &g[j].1))
     }
 
     /// Huber loss of group `j` over the rectangle, scaled to the full pixel
@@ -205,7 +213,8 @@ impl Ctx<'_> {
             for r in rect.r0..rect.r1 {
                 for c in rect.c0..rect.c1 {
                     let (sr, sc) = (r as f64 - v[0], c as f64 - v[1]);
-                    let (gr, gc) = (self.ref_gr.sample(sr, sc), self.ref_gc.sample(sr, sc));
+                    let (grp, gcp) = self.grads_for(j);
+                    let (gr, gc) = (grp.sample(sr, sc), gcp.sample(sr, sc));
                     if gr.is_nan() || gc.is_nan() {
                         continue;
                     }
@@ -279,6 +288,7 @@ fn track_tiles(
             ref_gc: &ref_gc,
             ref_noise,
             reference_of: None,
+            grads_of: None,
             huber_k: s.huber_k,
         };
         let found: Vec<[f64; 2]> = rects
@@ -304,18 +314,17 @@ fn track_tiles(
     traj
 }
 
-/// For each group `j`, the mean of the other groups pulled back to the
-/// reference coordinates along their tiles' pass-0 vectors rounded to whole
-/// pixels: the template a trajectory is judged against. Leaving group `j`
-/// out keeps its own noise out of the template it is compared with, and
-/// whole-pixel pulls keep the template's noise that of a plain mean of
-/// `J - 1` groups (interpolating it at fractional vectors would smooth its
-/// noise below the model and flatter every trajectory on a flat scene).
+/// For each group `j`, the mean of the other groups `i` pulled back to the
+/// reference coordinates, `C_i(x + vector(i, x))`: the template group `j`
+/// is judged against. Leaving group `j` out keeps its own noise out of the
+/// template it is compared with. Pass 0 pulls by its tiles' vectors rounded
+/// to whole pixels, which keeps the template's noise that of a plain mean of
+/// `J - 1` groups (interpolating at its noisy fractional vectors would
+/// smooth the noise below the model and flatter every trajectory on a flat
+/// scene); later passes pull along the refined field.
 fn leave_one_out_references(
     comp: &[Plane],
-    traj: &[Vec<[f64; 2]>],
-    tile: usize,
-    tcols: usize,
+    vector: impl Fn(usize, usize, usize) -> [f64; 2] + Sync,
 ) -> Vec<Plane> {
     let groups = comp.len();
     let (rows, cols) = (comp[0].rows, comp[0].cols);
@@ -325,9 +334,8 @@ fn leave_one_out_references(
             let mut p = Plane::filled(rows, cols, f32::NAN);
             for r in 0..rows {
                 for c in 0..cols {
-                    let v = traj[(r / tile) * tcols + c / tile][j];
-                    p.data[r * cols + c] =
-                        comp[j].sample(r as f64 + v[0].round(), c as f64 + v[1].round());
+                    let v = vector(j, r, c);
+                    p.data[r * cols + c] = comp[j].sample(r as f64 + v[0], c as f64 + v[1]);
                 }
             }
             p
@@ -469,7 +477,19 @@ pub(crate) fn estimate(
     let threshold = dof + s.significance_sigma * (2.0 * dof).sqrt();
 
     let rects: Vec<Rect> = (0..trows * tcols).map(rect_of).collect();
-    let mut reference = reference;
+    let reference = reference;
+    // the mean of `J - 1` groups
+    let loo_noise = {
+        let jf = groups as f64;
+        let m = (jf - 1.0).max(1.0);
+        NoiseModel {
+            alpha: noise.iter().map(|x| x.alpha).sum::<f64>() / jf / m,
+            beta: noise.iter().map(|x| x.beta).sum::<f64>() / jf / m,
+        }
+    };
+    // After pass 0: per group, the leave-one-out mean of the other groups
+    // pulled back along the field, and its gradients.
+    let mut loo: Option<(Vec<Plane>, Vec<(Plane, Plane)>)> = None;
     let mut traj: Vec<Vec<[f64; 2]>> = vec![vec![[0.0, 0.0]; groups]; trows * tcols];
     let mut field = zero_field();
     for pass in 0..s.passes.max(1) {
@@ -481,8 +501,9 @@ pub(crate) fn estimate(
             reference: &reference,
             ref_gr: &ref_gr,
             ref_gc: &ref_gc,
-            ref_noise,
-            reference_of: None,
+            ref_noise: if loo.is_some() { loo_noise } else { ref_noise },
+            reference_of: loo.as_ref().map(|l| l.0.as_slice()),
+            grads_of: loo.as_ref().map(|l| l.1.as_slice()),
             huber_k: s.huber_k,
         };
         // Pass 0: every tile tracked from group to group (`track_tiles`);
@@ -492,22 +513,17 @@ pub(crate) fn estimate(
         // template, as in the likelihood-ratio test of the later passes.
         let tracked = (pass == 0).then(|| {
             let t = track_tiles(comp, vscale, noise, &rects, tile, tcols, s);
-            let loo = leave_one_out_references(comp, &t, tile, tcols);
+            let loo = leave_one_out_references(comp, |j, r, c| {
+                let v = t[(r / tile) * tcols + c / tile][j];
+                [v[0].round(), v[1].round()]
+            });
             (t, loo)
         });
-        // the mean of `J - 1` groups
-        let loo_noise = {
-            let jf = groups as f64;
-            let m = (jf - 1.0).max(1.0);
-            NoiseModel {
-                alpha: noise.iter().map(|x| x.alpha).sum::<f64>() / jf / m,
-                beta: noise.iter().map(|x| x.beta).sum::<f64>() / jf / m,
-            }
-        };
         let tracked_ctx = tracked.as_ref().map(|(_, loo)| Ctx {
             ref_noise: loo_noise,
             reference_of: Some(loo),
             // only `loss` is used with this context
+            grads_of: None,
             ..ctx
         });
         let cand_ctx = tracked_ctx.as_ref().unwrap_or(&ctx);
@@ -599,27 +615,19 @@ pub(crate) fn estimate(
             break;
         }
 
-        // New reference: the compensated mean of all groups.
-        let mut refp = Plane::filled(rows, cols, f32::NAN);
-        refp.data.par_iter_mut().enumerate().for_each(|(i, out)| {
-            let (r, c) = (i / cols, i % cols);
-            let mut sum = 0.0f64;
-            let mut n = 0usize;
-            for j in 0..groups {
-                let x = comp[j].sample(
-                    r as f64 + f64::from(field.drow[j].data[i]),
-                    c as f64 + f64::from(field.dcol[j].data[i]),
-                );
-                if !x.is_nan() {
-                    sum += f64::from(x);
-                    n += 1;
-                }
-            }
-            if n > 0 {
-                *out = (sum / n as f64) as f32;
-            }
+        // New references: per group, the mean of the other groups
+        // compensated along the field. Leaving the group out keeps the
+        // iteration from confirming its own vectors (a template built along
+        // a wrong trajectory contains the group it is then compared with).
+        let refs = leave_one_out_references(comp, |j, r, c| {
+            let i = r * cols + c;
+            [
+                f64::from(field.drow[j].data[i]),
+                f64::from(field.dcol[j].data[i]),
+            ]
         });
-        reference = refp;
+        let grads = refs.par_iter().map(Plane::gradient).collect();
+        loo = Some((refs, grads));
     }
     field
 }

@@ -503,13 +503,13 @@ fn moving_object_over_static_background() {
     // per-capture warps wobble, and the read noise that this wobble leaves in
     // a compensated group (modelled, see `compensated_group_mean`) lowers the
     // local test's power. With the tracked first local pass (`local`
-    // module), 0.36: the object's interior tiles are followed (within 0.1 px
-    // at capture N), but tiles that straddle its edge keep a compromise
+    // module) 0.36: the object's interior tiles were followed (within 0.1 px
+    // at capture N), but tiles that straddle its edge kept a compromise
     // trajectory that the later passes' references, built along the field
-    // itself (the group included), then confirm; on the `reproduce motion`
-    // object scenes the same change took the EPE from 0.45-0.71 to
-    // 0.34-0.46 px. The assertion guards against regressions.
-    assert!(frac > 0.3, "only {frac} of the object's pixels correct");
+    // with the group itself included, confirmed; with leave-one-out
+    // references in every pass, 0.41. The assertion guards against
+    // regressions.
+    assert!(frac > 0.4, "only {frac} of the object's pixels correct");
     assert!(obj_e < 1.0, "object EPE {obj_e}");
 }
 
