@@ -439,6 +439,9 @@ impl Rect {
     }
 }
 
+/// Per group, the leave-one-out reference and its `(d/drow, d/dcol)`.
+type LeaveOneOut = (Vec<Plane>, Vec<(Plane, Plane)>);
+
 /// Runs the local stage. `comp[j]` are the globally compensated group means
 /// (electrons per capture), `vscale[j]` the variance factor of that
 /// compensation, `noise[j]` their variance models, `reference` their
@@ -477,7 +480,6 @@ pub(crate) fn estimate(
     let threshold = dof + s.significance_sigma * (2.0 * dof).sqrt();
 
     let rects: Vec<Rect> = (0..trows * tcols).map(rect_of).collect();
-    let reference = reference;
     // the mean of `J - 1` groups
     let loo_noise = {
         let jf = groups as f64;
@@ -489,7 +491,7 @@ pub(crate) fn estimate(
     };
     // After pass 0: per group, the leave-one-out mean of the other groups
     // pulled back along the field, and its gradients.
-    let mut loo: Option<(Vec<Plane>, Vec<(Plane, Plane)>)> = None;
+    let mut loo: Option<LeaveOneOut> = None;
     let mut traj: Vec<Vec<[f64; 2]>> = vec![vec![[0.0, 0.0]; groups]; trows * tcols];
     let mut field = zero_field();
     for pass in 0..s.passes.max(1) {
