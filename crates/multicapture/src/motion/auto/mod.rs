@@ -1165,8 +1165,15 @@ struct GlobalFit {
     template: Plane,
 }
 
-/// Chooses the local group size and tile side: the smallest group (then the
-/// smallest tile) whose median tile's translation bound meets the target.
+/// Chooses the local group size and tile side: the smallest tile (then the
+/// smallest group for it) whose median tile's translation bound meets the
+/// target. Tile side first: a moving object's boundary is resolved by its
+/// tiles (a tile that straddles it keeps a compromise trajectory), while
+/// its motion in time is interpolated between group centres, which for
+/// steady motion needs few groups (measured on `reproduce motion`'s object
+/// scenes: +0.0 / +0.3 / +0.8 dB over group first, other cases unchanged;
+/// on the moving-square test object EPE 0.86 -> 0.50 px). An object that
+/// accelerates is followed less closely by fewer groups.
 fn choose_local(
     data: &Prepared,
     template: &Plane,
@@ -1213,8 +1220,8 @@ fn choose_local(
         Some(g) => vec![g],
         None => (min_g..=max_g).collect(),
     };
-    for &g in &gs {
-        for &t in &tiles {
+    for &t in &tiles {
+        for &g in &gs {
             if median_crb(g, t) <= opts.target_local_px {
                 return (g, t);
             }
