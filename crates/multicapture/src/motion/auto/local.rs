@@ -32,7 +32,7 @@
 use rayon::prelude::*;
 
 use super::global::{NoiseModel, huber_loss, huber_weight};
-use super::plane::Plane;
+use super::plane::{Plane, PulledMean};
 
 /// Settings of the local stage.
 #[derive(Debug, Clone, Copy)]
@@ -85,6 +85,32 @@ pub(crate) fn bilinear_variance_factor(fr: f64, fc: f64) -> f64 {
 fn fraction(x: f64) -> f64 {
     let f = x - (x as i64) as f64;
     if f < 0.0 { f + 1.0 } else { f }
+}
+
+/// The group images `(comp, vscale, noise)` of a [`Ctx`].
+type Groups<'a> = (&'a [Plane], &'a [Plane], &'a [NoiseModel]);
+
+impl<'a> Ctx<'a> {
+    /// A context comparing every group with `reference` (and its gradients).
+    fn new(
+        (comp, vscale, noise): Groups<'a>,
+        (reference, ref_gr, ref_gc): (&'a Plane, &'a Plane, &'a Plane),
+        ref_noise: NoiseModel,
+        huber_k: f64,
+    ) -> Self {
+        Ctx {
+            comp,
+            vscale,
+            noise,
+            reference,
+            ref_gr,
+            ref_gc,
+            ref_noise,
+            reference_of: None,
+            grads_of: None,
+            huber_k,
+        }
+    }
 }
 
 impl Ctx<'_> {
@@ -268,8 +294,9 @@ fn track_tiles(
     let groups = comp.len();
     let (rows, cols) = (comp[0].rows, comp[0].cols);
     let mut traj = vec![vec![[0.0f64, 0.0]; groups]; rects.len()];
-    let mut sum = RunningSum::new(rows, cols);
-    sum.add(&comp[0], |_| [0.0, 0.0], tile, tcols);
+    // R(x) = mean_i C_i(x + v_i(tile of x)) over the groups tracked so far
+    let mut sum = PulledMean::new(rows, cols);
+    sum.add(&comp[0], 1.0, |r, c| (r as f64, c as f64));
     for j in 1..groups {
         let reference = sum.mean();
         let (ref_gr, ref_gc) = reference.gradient();
@@ -279,18 +306,12 @@ fn track_tiles(
             alpha: noise[..j].iter().map(|m| m.alpha).sum::<f64>() / (jf * jf),
             beta: noise[..j].iter().map(|m| m.beta).sum::<f64>() / (jf * jf),
         };
-        let ctx = Ctx {
-            comp,
-            vscale,
-            noise,
-            reference: &reference,
-            ref_gr: &ref_gr,
-            ref_gc: &ref_gc,
+        let ctx = Ctx::new(
+            (comp, vscale, noise),
+            (&reference, &ref_gr, &ref_gc),
             ref_noise,
-            reference_of: None,
-            grads_of: None,
-            huber_k: s.huber_k,
-        };
+            s.huber_k,
+        );
         let found: Vec<[f64; 2]> = rects
             .par_iter()
             .enumerate()
@@ -309,7 +330,11 @@ fn track_tiles(
         for (t, v) in found.into_iter().enumerate() {
             traj[t][j] = v;
         }
-        sum.add(&comp[j], |t| traj[t][j], tile, tcols);
+        let traj = &traj;
+        sum.add(&comp[j], 1.0, |r, c| {
+            let v = traj[(r / tile) * tcols + c / tile][j];
+            (r as f64 + v[0], c as f64 + v[1])
+        });
     }
     traj
 }
@@ -368,61 +393,6 @@ fn leave_one_out_references(
             out
         })
         .collect()
-}
-
-/// Sums of group means pulled back to the reference coordinates along
-/// per-tile vectors: `R(x) = mean_j C_j(x + v_j(tile of x))`.
-struct RunningSum {
-    cols: usize,
-    sum: Vec<f64>,
-    count: Vec<u32>,
-}
-
-impl RunningSum {
-    fn new(rows: usize, cols: usize) -> Self {
-        RunningSum {
-            cols,
-            sum: vec![0.0; rows * cols],
-            count: vec![0; rows * cols],
-        }
-    }
-
-    /// Adds `plane` seen along `vector(tile index)`.
-    fn add(
-        &mut self,
-        plane: &Plane,
-        vector: impl Fn(usize) -> [f64; 2] + Sync,
-        tile: usize,
-        tcols: usize,
-    ) {
-        let cols = self.cols;
-        self.sum
-            .par_chunks_mut(cols)
-            .zip(self.count.par_chunks_mut(cols))
-            .enumerate()
-            .for_each(|(r, (srow, nrow))| {
-                for (c, (s, n)) in srow.iter_mut().zip(nrow.iter_mut()).enumerate() {
-                    let v = vector((r / tile) * tcols + c / tile);
-                    let x = plane.sample(r as f64 + v[0], c as f64 + v[1]);
-                    if !x.is_nan() {
-                        *s += f64::from(x);
-                        *n += 1;
-                    }
-                }
-            });
-    }
-
-    /// The mean so far (NaN where nothing was added).
-    fn mean(&self) -> Plane {
-        let rows = self.sum.len() / self.cols.max(1);
-        let mut out = Plane::filled(rows, self.cols, f32::NAN);
-        for (o, (&s, &n)) in out.data.iter_mut().zip(self.sum.iter().zip(&self.count)) {
-            if n > 0 {
-                *o = (s / f64::from(n)) as f32;
-            }
-        }
-        out
-    }
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -497,16 +467,15 @@ pub(crate) fn estimate(
     for pass in 0..s.passes.max(1) {
         let (ref_gr, ref_gc) = reference.gradient();
         let ctx = Ctx {
-            comp,
-            vscale,
-            noise,
-            reference: &reference,
-            ref_gr: &ref_gr,
-            ref_gc: &ref_gc,
             ref_noise: if loo.is_some() { loo_noise } else { ref_noise },
             reference_of: loo.as_ref().map(|l| l.0.as_slice()),
             grads_of: loo.as_ref().map(|l| l.1.as_slice()),
-            huber_k: s.huber_k,
+            ..Ctx::new(
+                (comp, vscale, noise),
+                (&reference, &ref_gr, &ref_gc),
+                ref_noise,
+                s.huber_k,
+            )
         };
         // Pass 0: every tile tracked from group to group (`track_tiles`);
         // a trajectory is then judged against the groups' mean compensated

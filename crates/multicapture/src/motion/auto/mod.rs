@@ -87,7 +87,7 @@ use crate::error::{Error, Result};
 use crate::progress::Progress;
 use crate::stack::{CaptureStack, ReadMode};
 use global::{NoiseModel, RegSettings, template_pyramid};
-use plane::Plane;
+use plane::{Plane, PulledMean};
 
 /// Settings of [`estimate_motion`]. `None` fields are chosen from the data's SNR.
 #[derive(Debug, Clone, PartialEq)]
@@ -908,12 +908,15 @@ fn track_groups(
     let (rows, cols) = (data.rows, data.cols);
     let mut fits: Vec<global::Registration> = Vec::with_capacity(groups.len());
     // the compensated mean of the groups fitted so far, kept as running sums
-    let mut running = RunningMean::new(rows, cols);
+    let mut running = PulledMean::new(rows, cols);
     for j in 0..groups.len() {
         let (template, captures) = if j == 0 {
             (images[0][0].clone(), groups[0].size())
         } else {
-            running.add(&images[j - 1][0], groups[j - 1].size(), &fits[j - 1].warp);
+            let warp = fits[j - 1].warp;
+            running.add(&images[j - 1][0], groups[j - 1].size() as f64, |r, c| {
+                warp.apply(r as f64, c as f64)
+            });
             (running.mean(), groups[..j].iter().map(Group::size).sum())
         };
         // noise of a capture-weighted mean of `j` group means
@@ -1337,56 +1340,6 @@ fn mean_of(planes: &[Plane], groups: &[Group]) -> Plane {
         }
     }
     out
-}
-
-/// A capture-weighted mean of group means pulled back to capture-1
-/// coordinates, built one group at a time (the same sums as
-/// [`compensated_mean`], in the same order).
-struct RunningMean {
-    cols: usize,
-    sum: Vec<f64>,
-    weight: Vec<f64>,
-}
-
-impl RunningMean {
-    fn new(rows: usize, cols: usize) -> Self {
-        RunningMean {
-            cols,
-            sum: vec![0.0; rows * cols],
-            weight: vec![0.0; rows * cols],
-        }
-    }
-
-    /// Adds the group mean `img` of `captures` captures seen through `warp`.
-    fn add(&mut self, img: &Plane, captures: usize, warp: &GlobalModel) {
-        let cols = self.cols;
-        let w = captures as f64;
-        self.sum
-            .par_chunks_mut(cols)
-            .zip(self.weight.par_chunks_mut(cols))
-            .enumerate()
-            .for_each(|(r, (srow, wrow))| {
-                for (c, (s, wt)) in srow.iter_mut().zip(wrow.iter_mut()).enumerate() {
-                    let (wr, wc) = warp.apply(r as f64, c as f64);
-                    let v = img.sample(wr, wc);
-                    if !v.is_nan() {
-                        *s += f64::from(v) * w;
-                        *wt += w;
-                    }
-                }
-            });
-    }
-
-    /// The mean so far (NaN where no group has data).
-    fn mean(&self) -> Plane {
-        let mut out = Plane::filled(self.sum.len() / self.cols.max(1), self.cols, f32::NAN);
-        for (o, (&s, &w)) in out.data.iter_mut().zip(self.sum.iter().zip(&self.weight)) {
-            if w > 0.0 {
-                *o = (s / w) as f32;
-            }
-        }
-        out
-    }
 }
 
 /// The capture-weighted mean of the group means pulled back to capture-1

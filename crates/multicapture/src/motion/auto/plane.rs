@@ -121,6 +121,64 @@ impl Plane {
     }
 }
 
+/// A weighted mean of images pulled back to common coordinates, built one
+/// image at a time: `mean(x) = sum_i w_i I_i(p_i(x)) / sum_i w_i` over the
+/// images with data at `p_i(x)` (bilinear samples; NaN where none has).
+pub(crate) struct PulledMean {
+    cols: usize,
+    sum: Vec<f64>,
+    weight: Vec<f64>,
+}
+
+impl PulledMean {
+    pub fn new(rows: usize, cols: usize) -> Self {
+        PulledMean {
+            cols,
+            sum: vec![0.0; rows * cols],
+            weight: vec![0.0; rows * cols],
+        }
+    }
+
+    /// Adds `img` with weight `w`, sampled at `position(r, c)` for the
+    /// common pixel `(r, c)` (rows in parallel, each pixel's sum in the
+    /// order of the calls: the same bits on any thread count).
+    pub fn add(
+        &mut self,
+        img: &Plane,
+        w: f64,
+        position: impl Fn(usize, usize) -> (f64, f64) + Sync,
+    ) {
+        use rayon::prelude::*;
+        let cols = self.cols.max(1);
+        self.sum
+            .par_chunks_mut(cols)
+            .zip(self.weight.par_chunks_mut(cols))
+            .enumerate()
+            .for_each(|(r, (srow, wrow))| {
+                for (c, (s, wt)) in srow.iter_mut().zip(wrow.iter_mut()).enumerate() {
+                    let (pr, pc) = position(r, c);
+                    let v = img.sample(pr, pc);
+                    if !v.is_nan() {
+                        *s += f64::from(v) * w;
+                        *wt += w;
+                    }
+                }
+            });
+    }
+
+    /// The mean so far.
+    pub fn mean(&self) -> Plane {
+        let rows = self.sum.len() / self.cols.max(1);
+        let mut out = Plane::filled(rows, self.cols, f32::NAN);
+        for (o, (&s, &w)) in out.data.iter_mut().zip(self.sum.iter().zip(&self.weight)) {
+            if w > 0.0 {
+                *o = (s / w) as f32;
+            }
+        }
+        out
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
