@@ -21,12 +21,14 @@
 //! 4. per pixel, a choice among the global model and the accepted trajectories
 //!    of the 3x3 neighbouring tiles, by the loss in a 5x5 window (sharp motion
 //!    boundaries, occlusions), biased toward the global model;
-//! 5. a new reference `R`: the mean of the `C_j` pulled back along the field.
+//! 5. new references: per group `j`, the mean of the other groups pulled
+//!    back along the field (leave-one-out: a template that contained group
+//!    `j` itself would confirm whatever vectors it was built along).
 //!
 //! Pass 0 tests "no residual motion" against the globally compensated mean
-//! of all groups, later passes against the locally compensated one
-//! (template <-> motion iteration);
-//! the residuals compare each group image at its own pixels with the
+//! of all groups, later passes against the leave-one-out references
+//! (template <-> motion iteration; it stops when no tile is accepted); the
+//! residuals compare each group image at its own pixels with the
 //! interpolated reference, so that interpolation does not change their noise.
 
 use rayon::prelude::*;
