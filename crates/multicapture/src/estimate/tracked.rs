@@ -41,7 +41,7 @@
 //! independent ramp with its own read-noise block": the off-diagonal vanishes
 //! where the track changes pixel, and the chain splits into independent
 //! segments. The estimate is the GLS mean of the samples, computed by one
-//! O(N) forward sweep ([`chain_stats`]), with its variance `1 / (1' C^-1 1)`.
+//! O(N) forward sweep (`sweep`), with its variance `1 / (1' C^-1 1)`.
 //!
 //! # Shot-noise term
 //!
@@ -59,7 +59,7 @@
 //! independent of earlier samples), `z_k = (y_k - u_k mu_{k-1}) / sqrt(D_k +
 //! u_k^2 Var(mu_{k-1}))`. Where `|z_k|` exceeds the threshold the track ends
 //! there: charge from another surface (an occluder, a wrong vector) is not
-//! averaged in, unless the failure is a lone outlier: see [`admit_samples`].
+//! averaged in, unless the failure is a lone outlier: see `admit_samples`.
 //! The test starts at the second sample (against the one-sample estimate),
 //! so an occluder that arrives in capture 2 is caught; what the track keeps
 //! is always its segment that contains capture 1 (the reference time).
