@@ -155,6 +155,13 @@ impl Ctx<'_> {
     /// Huber loss of group `j` over the rectangle, scaled to the full pixel
     /// count; infinite when under half of it has data.
     fn loss(&self, j: usize, rect: Rect, v: [f64; 2]) -> f64 {
+        self.loss_below(j, rect, v, f64::INFINITY)
+    }
+
+    /// [`Ctx::loss`], or infinity as soon as a partial sum exceeds `bound`
+    /// (the full-count scaling only raises the sum, so such a loss would
+    /// exceed `bound` too: the search's early exit changes no result).
+    fn loss_below(&self, j: usize, rect: Rect, v: [f64; 2], bound: f64) -> f64 {
         let mut sum = 0.0;
         let mut n = 0usize;
         if v[0].fract() == 0.0 && v[1].fract() == 0.0 && v[0].abs() < 1e9 && v[1].abs() < 1e9 {
@@ -185,6 +192,9 @@ impl Ctx<'_> {
                         f64::from(vscale.data[i]) * noise.variance(t, 0) + ref_noise.variance(t, 0);
                     sum += huber_loss(f64::from(x - t) / var.sqrt(), self.huber_k);
                     n += 1;
+                }
+                if sum > bound {
+                    return f64::INFINITY;
                 }
             }
         } else {
@@ -222,7 +232,7 @@ impl Ctx<'_> {
         for dr in -rad..=rad {
             for dc in -rad..=rad {
                 let v = [centre[0] + dr as f64, centre[1] + dc as f64];
-                let cost = self.loss(j, rect, v) + pen(v);
+                let cost = self.loss_below(j, rect, v, best.0 - pen(v)) + pen(v);
                 // ties go to the vector nearest the prediction
                 if cost < best.0 || (cost == best.0 && pen(v) < pen(best.1)) {
                     best = (cost, v);
