@@ -141,6 +141,26 @@ pub enum SceneSource {
     DataFile(&'static str),
 }
 
+impl SceneSource {
+    /// Checks that a data-file scene is in `data_dir`; the error names the
+    /// `role` that needs it (e.g. "the 'lena' column").
+    pub(crate) fn check_present(&self, data_dir: &Path, role: &str) -> Result<()> {
+        if let SceneSource::DataFile(file) = *self {
+            let path = data_dir.join(file);
+            if !path.is_file() {
+                return Err(Error::param(
+                    "data",
+                    format!(
+                        "{} not found: {role} needs {file} in the data folder",
+                        path.display()
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
 /// One column of the table: a test scene and the paper's numbers for it.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TableImage {
@@ -231,19 +251,9 @@ impl Table1Config {
         }
         self.sensor.validate()?;
         for image in &self.images {
-            if let SceneSource::DataFile(file) = image.source {
-                let path = self.data_dir.join(file);
-                if !path.is_file() {
-                    return Err(Error::param(
-                        "data",
-                        format!(
-                            "{} not found: the '{}' column needs {file} in the data folder",
-                            path.display(),
-                            image.name
-                        ),
-                    ));
-                }
-            }
+            image
+                .source
+                .check_present(&self.data_dir, &format!("the '{}' column", image.name))?;
         }
         Ok(())
     }

@@ -338,19 +338,9 @@ impl MotionConfig {
         }
         self.sensor.validate()?;
         for scene in &self.scenes {
-            if let SceneSource::DataFile(file) = scene.source {
-                let path = self.data_dir.join(file);
-                if !path.is_file() {
-                    return Err(Error::param(
-                        "data",
-                        format!(
-                            "{} not found: the '{}' scene needs {file} in the data folder",
-                            path.display(),
-                            scene.name
-                        ),
-                    ));
-                }
-            }
+            scene
+                .source
+                .check_present(&self.data_dir, &format!("the '{}' scene", scene.name))?;
         }
         Ok(())
     }

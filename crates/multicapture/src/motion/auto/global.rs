@@ -265,7 +265,8 @@ impl Affine {
 /// exactly from level to level).
 #[derive(Debug, Clone)]
 pub(crate) struct TemplateLevel {
-    pub t: Plane,
+    pub rows: usize,
+    pub cols: usize,
     /// `(t, d/drow, d/dcol)` per pixel, interleaved so that one bilinear
     /// lookup of the Gauss-Newton loop reads all three from the same place
     pub tg: Vec<[f32; 3]>,
@@ -278,7 +279,7 @@ impl TemplateLevel {
     /// the level or where any of them is NaN.
     #[inline]
     fn sample(&self, r: f64, c: f64) -> Option<[f32; 3]> {
-        let (rows, cols) = (self.t.rows, self.t.cols);
+        let (rows, cols) = (self.rows, self.cols);
         if !(r >= 0.0 && r <= (rows - 1) as f64 && c >= 0.0 && c <= (cols - 1) as f64) {
             return None;
         }
@@ -312,7 +313,12 @@ pub(crate) fn template_pyramid(t: Plane, levels: usize) -> Vec<TemplateLevel> {
             .zip(gr.data.iter().zip(&gc.data))
             .map(|(&t, (&r, &c))| [t, r, c])
             .collect();
-        out.push(TemplateLevel { t: p, tg, centre });
+        out.push(TemplateLevel {
+            rows: p.rows,
+            cols: p.cols,
+            tg,
+            centre,
+        });
         centre = ((centre.0 - 0.5) / 2.0, (centre.1 - 0.5) / 2.0);
     }
     out
@@ -424,8 +430,8 @@ pub(crate) fn register(
         let tl = &tmpl[level];
         let im = &img[level];
         let half = (
-            (tl.t.rows as f64 / 2.0).max(1.0),
-            (tl.t.cols as f64 / 2.0).max(1.0),
+            (tl.rows as f64 / 2.0).max(1.0),
+            (tl.cols as f64 / 2.0).max(1.0),
         );
         // a coarse level only has to bring the warp into the next level's
         // basin: where its bilinear loss makes the iterations dither, more

@@ -595,6 +595,7 @@ pub fn estimate_motion(
         }
         GlobalFit {
             groups,
+            means: images.into_iter().map(|mut p| p.swap_remove(0)).collect(),
             stride,
             warps,
             fits,
@@ -1015,9 +1016,15 @@ fn fit_loss(data: &Prepared, fit: &GlobalFit, tnoise: NoiseModel, huber_k: f64) 
     (0..fit.groups.len())
         .into_par_iter()
         .map(|j| {
-            let img = data.group_mean(&fit.groups[j]);
             let noise = data.group_noise(&fit.groups[j]);
-            group_loss(&fit.template, tnoise, &img, noise, &fit.warps[j], huber_k)
+            group_loss(
+                &fit.template,
+                tnoise,
+                &fit.means[j],
+                noise,
+                &fit.warps[j],
+                huber_k,
+            )
         })
         .sum()
 }
@@ -1147,8 +1154,8 @@ fn rich_model_may_help(
                 alpha: m.alpha + tnoise.alpha,
                 beta: m.beta + tnoise.beta,
             };
-            let img = vec![data.group_mean(g)];
-            global::register(&tpyr, &img, nm, &translation.warps[j], &settings)
+            let img = std::slice::from_ref(&translation.means[j]);
+            global::register(&tpyr, img, nm, &translation.warps[j], &settings)
         })
         .collect();
     let sigma = (opts.significance_sigma - PRETEST_MARGIN_SIGMA).max(0.0);
@@ -1158,6 +1165,9 @@ fn rich_model_may_help(
 /// The outcome of one global fit.
 struct GlobalFit {
     groups: Vec<Group>,
+    /// per group, its mean charge per capture (the finest pyramid level the
+    /// fit registered)
+    means: Vec<Plane>,
     /// the pixel stride of its registrations (see `fit_stride`)
     stride: usize,
     /// per group, referred to capture 1
@@ -1351,27 +1361,12 @@ fn compensated_mean(
     rows: usize,
     cols: usize,
 ) -> Plane {
-    let mut out = Plane::filled(rows, cols, f32::NAN);
-    let warps: Vec<GlobalModel> = (0..groups.len()).map(&warp).collect();
-    out.data
-        .par_chunks_mut(cols)
-        .enumerate()
-        .for_each(|(r, row)| {
-            for (c, o) in row.iter_mut().enumerate() {
-                let mut sum = 0.0f64;
-                let mut weight = 0.0f64;
-                for (j, g) in groups.iter().enumerate() {
-                    let (wr, wc) = warps[j].apply(r as f64, c as f64);
-                    let v = images[j][0].sample(wr, wc);
-                    if !v.is_nan() {
-                        sum += f64::from(v) * g.size() as f64;
-                        weight += g.size() as f64;
-                    }
-                }
-                if weight > 0.0 {
-                    *o = (sum / weight) as f32;
-                }
-            }
+    let mut mean = PulledMean::new(rows, cols);
+    for (j, g) in groups.iter().enumerate() {
+        let w = warp(j);
+        mean.add(&images[j][0], g.size() as f64, |r, c| {
+            w.apply(r as f64, c as f64)
         });
-    out
+    }
+    mean.mean()
 }
