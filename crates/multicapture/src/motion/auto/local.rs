@@ -2,8 +2,12 @@
 //!
 //! Input: the group means `C_j` of consecutive captures, each already warped
 //! into capture-1 coordinates by the global model, so that a static scene (or
-//! pure camera shake) gives `C_j(x) ~ T(x)` everywhere. Per tile and group
-//! we look for the residual displacement `v_j` with `C_j(x + v_j) ~ R(x)`:
+//! pure camera shake) gives `C_j(x) ~ T(x)` everywhere. In non-destructive
+//! mode the groups share no read (see `local_groups`). Tiles are cut in
+//! capture-1 (reference) coordinates; per tile and group we look for the
+//! residual displacement `v_j` with `C_j(x + v_j) ~ R(x)`, the residual of a
+//! point formed at the group pixel nearest to where it is (`round(x + v_j)`)
+//! against the reference interpolated at the remaining fraction:
 //!
 //! 1. integer search around a predicted vector of the Huber loss of the
 //!    noise-normalised residual plus a penalty `lambda |v - v_pred|^2`,
@@ -15,21 +19,28 @@
 //!    leave-one-out mean of the other groups pulled along it by whole pixels;
 //!    later passes search around the previous pass's vectors;
 //! 2. sub-pixel refinement by penalised Gauss-Newton on the bilinear residual;
-//! 3. a likelihood-ratio test: the tile keeps its vectors only if they lower
-//!    the chi-square-like loss by more than chance would (`2 (J - 1)` degrees
-//!    of freedom, threshold `dof + s sqrt(2 dof)`);
-//! 4. per pixel, a choice among the global model and the accepted trajectories
-//!    of the 3x3 neighbouring tiles, by the loss in a 5x5 window (sharp motion
-//!    boundaries, occlusions), biased toward the global model;
-//! 5. new references: per group `j`, the mean of the other groups pulled
+//! 3. the tile's trajectory in time: the lowest-order polynomial (constant
+//!    velocity, then constant acceleration) within half a pixel rms of the
+//!    matched vectors (`smooth_trajectory`): group vectors lock to whole
+//!    pixels and see a motion that steps by whole pixels as blur, and the
+//!    tracked estimator needs the per-capture positions, not the groups';
+//! 4. a likelihood-ratio test: the tile keeps its trajectory only if it
+//!    lowers the chi-square-like loss by more than chance would (`2 (J - 1)`
+//!    degrees of freedom, threshold `dof + s sqrt(2 dof)`);
+//! 5. per pixel, a choice among the global model and the accepted
+//!    trajectories of the 3x3 neighbouring tiles (`pick_trajectories`): each
+//!    candidate judged by the robust consistency of the group samples along
+//!    its own trajectory, up to where the point is occluded, summed over the
+//!    best 5x5 window that contains the pixel ("shiftable windows": sharp
+//!    motion boundaries), biased toward the global model, with the pixel's
+//!    own evidence as a veto;
+//! 6. new references: per group `j`, the mean of the other groups pulled
 //!    back along the field (leave-one-out: a template that contained group
 //!    `j` itself would confirm whatever vectors it was built along).
 //!
 //! Pass 0 tests "no residual motion" against the globally compensated mean
 //! of all groups, later passes against the leave-one-out references
-//! (template <-> motion iteration; it stops when no tile is accepted); the
-//! residuals compare each group image at its own pixels with the
-//! interpolated reference, so that interpolation does not change their noise.
+//! (template <-> motion iteration; it stops when no tile is accepted).
 
 use rayon::prelude::*;
 
@@ -37,7 +48,7 @@ use super::global::{NoiseModel, huber_loss, huber_weight};
 use super::plane::{Plane, PulledMean};
 
 /// Settings of the local stage.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub(crate) struct LocalSettings {
     pub tile: usize,
     pub radius: usize,
@@ -45,6 +56,8 @@ pub(crate) struct LocalSettings {
     pub penalty_scale: f64,
     pub huber_k: f64,
     pub significance_sigma: f64,
+    /// the groups' mid-times (capture units)
+    pub times: Vec<f64>,
 }
 
 /// The residual field per group, `(drow, dcol)` planes in capture-1
@@ -80,6 +93,13 @@ pub(crate) fn bilinear_variance_factor(fr: f64, fc: f64) -> f64 {
     let fr = fraction(fr);
     let fc = fraction(fc);
     ((1.0 - fr).powi(2) + fr * fr) * ((1.0 - fc).powi(2) + fc * fc)
+}
+
+/// `x` rounded to the nearest integer (ties away from zero), saturating;
+/// 0 for NaN.
+#[inline]
+fn round_to_i64(x: f64) -> i64 {
+    x.round() as i64
 }
 
 /// `x - floor(x)`, without the `floor` call (slow on baseline x86-64).
@@ -152,6 +172,25 @@ impl Ctx<'_> {
             .map_or((self.ref_gr, self.ref_gc), |g| (&g[j].0, &g[j].1))
     }
 
+    /// The group pixels `y = x + round(v)` of the reference pixels `x` in
+    /// `rect`, clipped to the image. A rectangle and its vector describe
+    /// scene points in capture-1 coordinates; the residual of a point is
+    /// formed at the group pixel nearest to where the point is, against
+    /// the reference interpolated at the remaining fraction, so that the
+    /// noisy group image is read at its own pixels and the point's field
+    /// lands on its capture-1 pixel (not where it is during the group).
+    fn group_window(&self, rect: Rect, v: [f64; 2]) -> Rect {
+        let (rows, cols) = (self.comp[0].rows as i64, self.comp[0].cols as i64);
+        let shift = |a: usize, d: i64, n: i64| (a as i64 + d).clamp(0, n) as usize;
+        let (dr, dc) = (round_to_i64(v[0]), round_to_i64(v[1]));
+        Rect {
+            r0: shift(rect.r0, dr, rows),
+            r1: shift(rect.r1, dr, rows),
+            c0: shift(rect.c0, dc, cols),
+            c1: shift(rect.c1, dc, cols),
+        }
+    }
+
     /// Huber loss of group `j` over the rectangle, scaled to the full pixel
     /// count; infinite when under half of it has data.
     fn loss(&self, j: usize, rect: Rect, v: [f64; 2]) -> f64 {
@@ -162,6 +201,8 @@ impl Ctx<'_> {
     /// (the full-count scaling only raises the sum, so such a loss would
     /// exceed `bound` too: the search's early exit changes no result).
     fn loss_below(&self, j: usize, rect: Rect, v: [f64; 2], bound: f64) -> f64 {
+        let total = rect.len();
+        let rect = self.group_window(rect, v);
         let mut sum = 0.0;
         let mut n = 0usize;
         if v[0].fract() == 0.0 && v[1].fract() == 0.0 && v[0].abs() < 1e9 && v[1].abs() < 1e9 {
@@ -208,7 +249,6 @@ impl Ctx<'_> {
                 }
             }
         }
-        let total = rect.len();
         if 2 * n < total || n == 0 {
             f64::INFINITY
         } else {
@@ -248,8 +288,9 @@ impl Ctx<'_> {
             let f = bilinear_variance_factor(v[0], v[1]);
             let mut h = [[lambda, 0.0], [0.0, lambda]];
             let mut g = [lambda * (v[0] - pred[0]), lambda * (v[1] - pred[1])];
-            for r in rect.r0..rect.r1 {
-                for c in rect.c0..rect.c1 {
+            let win = self.group_window(rect, v);
+            for r in win.r0..win.r1 {
+                for c in win.c0..win.c1 {
                     let (sr, sc) = (r as f64 - v[0], c as f64 - v[1]);
                     let (grp, gcp) = self.grads_for(j);
                     let (gr, gc) = (grp.sample(sr, sc), gcp.sample(sr, sc));
@@ -407,6 +448,347 @@ fn leave_one_out_references(
         .collect()
 }
 
+/// The rms distance (pixels) by which a smooth trajectory may miss the
+/// matched group vectors and still replace them. A group vector locates a
+/// group's blurred image, which pixel-integration and a motion that steps
+/// by whole pixels from capture to capture move by up to half a pixel from
+/// the smooth path; deviations below that are not motion the tracked
+/// estimator (nearest-pixel tracks) could use, while the fit averages the
+/// vectors' noise and locking out of the per-capture positions.
+const TRAJECTORY_TOLERANCE_PX: f64 = 0.5;
+
+/// The trajectory a tile follows: the least-squares polynomial in time of
+/// the lowest order (constant velocity, then constant acceleration) whose
+/// rms distance to the matched vectors `v` is within
+/// [`TRAJECTORY_TOLERANCE_PX`]; else `v` itself.
+fn smooth_trajectory(v: &[[f64; 2]], times: &[f64]) -> Vec<[f64; 2]> {
+    for degree in 1..=2 {
+        if v.len() <= degree + 1 {
+            break;
+        }
+        let fit = polynomial_fit(v, times, degree);
+        let ms = v
+            .iter()
+            .zip(&fit)
+            .map(|(a, b)| (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2))
+            .sum::<f64>()
+            / v.len() as f64;
+        if ms <= TRAJECTORY_TOLERANCE_PX * TRAJECTORY_TOLERANCE_PX {
+            return fit;
+        }
+    }
+    v.to_vec()
+}
+
+/// Least-squares fit of a polynomial of `degree` (1 or 2) in time to each
+/// component of `v`, evaluated at `times`.
+fn polynomial_fit(v: &[[f64; 2]], times: &[f64], degree: usize) -> Vec<[f64; 2]> {
+    let n = v.len() as f64;
+    let tm = times.iter().sum::<f64>() / n;
+    // orthogonal basis on the sample times: 1, p1 = t - tm, p2 = p1^2 - c p1 - d
+    let p1: Vec<f64> = times.iter().map(|t| t - tm).collect();
+    let s11: f64 = p1.iter().map(|x| x * x).sum();
+    let p2: Vec<f64> = if degree >= 2 && s11 > 0.0 {
+        let q: Vec<f64> = p1.iter().map(|x| x * x).collect();
+        let qm = q.iter().sum::<f64>() / n;
+        let c = q.iter().zip(&p1).map(|(a, b)| a * b).sum::<f64>() / s11;
+        q.iter().zip(&p1).map(|(a, b)| a - qm - c * b).collect()
+    } else {
+        vec![0.0; v.len()]
+    };
+    let s22: f64 = p2.iter().map(|x| x * x).sum();
+    let mut out = vec![[0.0; 2]; v.len()];
+    for k in 0..2 {
+        let m = v.iter().map(|x| x[k]).sum::<f64>() / n;
+        let coef = |p: &[f64], spp: f64| {
+            if spp > 0.0 {
+                v.iter().zip(p).map(|(x, b)| x[k] * b).sum::<f64>() / spp
+            } else {
+                0.0
+            }
+        };
+        let (b1, b2) = (coef(&p1, s11), coef(&p2, s22));
+        for (i, o) in out.iter_mut().enumerate() {
+            o[k] = m + b1 * p1[i] + b2 * p2[i];
+        }
+    }
+    out
+}
+
+/// Half side of the windows over which the per-pixel choice adds its costs
+/// (5 x 5 windows).
+const PICK_WINDOW_RADIUS: usize = 2;
+
+/// The position error (pixels, rms) that the consistency of a trajectory
+/// tolerates on top of the noise: the motion inside one group (a jerky
+/// motion blurs some groups and not others) and the error of a tile's
+/// vectors. It enters as the variance `TRACK_TOLERANCE_PX^2 |grad C|^2`.
+const TRACK_TOLERANCE_PX: f64 = 0.25;
+
+/// The price, in the chi-square units of [`consistency_cost`], of leaving
+/// out a group at the end of a trajectory (the point occluded from there
+/// on): the cost of a sample two standard deviations off. A correct
+/// trajectory pays it rarely (a group's samples average one unit), an
+/// occluded one saves the large costs of the groups it no longer sees.
+const DROP_PRICE: f64 = 1.5;
+
+/// How the image is cut into tiles.
+#[derive(Debug, Clone, Copy)]
+struct TileGrid {
+    tile: usize,
+    trows: usize,
+    tcols: usize,
+}
+
+/// The robust consistency cost at capture-1 pixel `(r, c)` of a trajectory
+/// `v(j)`: the group samples `C_j((r, c) + v(j))` (bilinear; the variance
+/// factor of the interpolation is in their variance), each compared with the
+/// mean of the others, `sum_j huber((s_j - m_{-j}) / sd)` scaled to all `J`
+/// groups. A scene point followed along its own trajectory gives `J`
+/// samples of one photocurrent, and a chi-square of `J` terms of mean about
+/// `J - 1`; a trajectory that crosses other surfaces does not. NaN where
+/// under half the groups have data. `scratch` holds `(s_j, var_j)`.
+fn consistency_cost(
+    (comp, vscale, noise): Groups<'_>,
+    v: &[[f64; 2]],
+    r: usize,
+    c: usize,
+    huber_k: f64,
+    scratch: &mut Vec<(f64, f64)>,
+) -> f32 {
+    scratch.clear();
+    let (mut sum, mut grad2, mut ngrad) = (0.0, 0.0, 0usize);
+    for (j, vj) in v.iter().enumerate() {
+        let (sr, sc) = (r as f64 + vj[0], c as f64 + vj[1]);
+        let x = comp[j].sample(sr, sc);
+        if x.is_nan() {
+            continue;
+        }
+        // the global warp's variance factor at the nearest pixel, times
+        // the factor of this interpolation
+        let (nr, nc) = (sr.round() as usize, sc.round() as usize);
+        let f = f64::from(vscale[j].at(nr.min(comp[j].rows - 1), nc.min(comp[j].cols - 1)))
+            * bilinear_variance_factor(vj[0], vj[1]);
+        scratch.push((f64::from(x), f));
+        sum += f64::from(x);
+        // squared central-difference gradient at the nearest pixel (noisy:
+        // its noise share is taken off below)
+        let p = &comp[j];
+        let (nr, nc) = (
+            nr.clamp(1, p.rows.saturating_sub(2)),
+            nc.clamp(1, p.cols.saturating_sub(2)),
+        );
+        let gr = 0.5 * f64::from(p.at(nr + 1, nc) - p.at(nr - 1, nc));
+        let gc = 0.5 * f64::from(p.at(nr, nc + 1) - p.at(nr, nc - 1));
+        let g2 = gr * gr + gc * gc;
+        if g2.is_finite() {
+            grad2 += g2;
+            ngrad += 1;
+        }
+    }
+    let n = scratch.len();
+    if n < 2 || 2 * n < v.len() {
+        return f32::NAN;
+    }
+    let level = (sum / n as f64) as f32;
+    let mut var_sum = 0.0;
+    for (j, (_, f)) in scratch.iter_mut().enumerate() {
+        *f *= noise[j].variance(level, 0);
+        var_sum += *f;
+    }
+    let model_var = if ngrad > 0 {
+        let signal_grad2 = grad2 / ngrad as f64 - var_sum / n as f64;
+        TRACK_TOLERANCE_PX * TRACK_TOLERANCE_PX * signal_grad2.max(0.0)
+    } else {
+        0.0
+    };
+    for (_, var) in scratch.iter_mut() {
+        *var += model_var;
+    }
+    var_sum += n as f64 * model_var;
+    // the trajectory as seen up to group `len` (a point occluded later is
+    // seen only so far), each dropped group at `DROP_PRICE`
+    let mut best = f64::INFINITY;
+    let (mut prefix_sum, mut prefix_var) = (sum, var_sum);
+    for len in (2..=n).rev() {
+        let m = (len - 1) as f64;
+        let mut cost = (n - len) as f64 * DROP_PRICE;
+        for &(x, var) in &scratch[..len] {
+            let others = (prefix_sum - x) / m;
+            let others_var = (prefix_var - var) / (m * m);
+            cost += huber_loss((x - others) / (var + others_var).sqrt(), huber_k);
+        }
+        best = best.min(cost);
+        prefix_sum -= scratch[len - 1].0;
+        prefix_var -= scratch[len - 1].1;
+        if (n - len + 1) as f64 * DROP_PRICE >= best {
+            break;
+        }
+    }
+    (best * v.len() as f64 / n as f64) as f32
+}
+
+/// The aggregated cost of trajectory `v` at the pixels of `core`: per pixel,
+/// the least over the `5 x 5` windows that contain it of the window's summed
+/// [`consistency_cost`] (the mean over its pixels with data, times the
+/// window's size; NaN under half of it with data). Taking the best window
+/// that contains a pixel ("shiftable windows") keeps a motion boundary
+/// where it is: a window centred on a pixel near the boundary would mix
+/// both surfaces and let the larger one win. Row-major over `core`.
+fn aggregated_cost(
+    groups: Groups<'_>,
+    v: &[[f64; 2]],
+    core: Rect,
+    huber_k: f64,
+) -> Vec<(f32, f32)> {
+    let (rows, cols) = (groups.0[0].rows, groups.0[0].cols);
+    let w = PICK_WINDOW_RADIUS;
+    let grow = |rect: Rect, by: usize| Rect {
+        r0: rect.r0.saturating_sub(by),
+        r1: (rect.r1 + by).min(rows),
+        c0: rect.c0.saturating_sub(by),
+        c1: (rect.c1 + by).min(cols),
+    };
+    // per-pixel costs on the core grown by two window radii, window scores
+    // on the core grown by one
+    let outer = grow(core, 2 * w);
+    let mid = grow(core, w);
+    let ow = outer.c1 - outer.c0;
+    let pixel_cost: Vec<f32> = (outer.r0..outer.r1)
+        .into_par_iter()
+        .flat_map_iter(|r| {
+            let mut scratch = Vec::with_capacity(v.len());
+            (outer.c0..outer.c1)
+                .map(move |c| consistency_cost(groups, v, r, c, huber_k, &mut scratch))
+                .collect::<Vec<f32>>()
+        })
+        .collect();
+    let full = ((2 * w + 1) * (2 * w + 1)) as f32;
+    let window_of = |r: usize, c: usize, rect: Rect| Rect {
+        r0: r.saturating_sub(w).max(rect.r0),
+        r1: (r + w + 1).min(rect.r1),
+        c0: c.saturating_sub(w).max(rect.c0),
+        c1: (c + w + 1).min(rect.c1),
+    };
+    let mw = mid.c1 - mid.c0;
+    let window_score: Vec<f32> = (mid.r0..mid.r1)
+        .into_par_iter()
+        .flat_map_iter(|r| {
+            let pixel_cost = &pixel_cost;
+            (mid.c0..mid.c1).map(move |c| {
+                let win = window_of(r, c, outer);
+                let (mut sum, mut n) = (0.0f32, 0usize);
+                for rr in win.r0..win.r1 {
+                    for cc in win.c0..win.c1 {
+                        let x = pixel_cost[(rr - outer.r0) * ow + cc - outer.c0];
+                        if !x.is_nan() {
+                            sum += x;
+                            n += 1;
+                        }
+                    }
+                }
+                if 2 * n < win.len() || n == 0 {
+                    f32::NAN
+                } else {
+                    sum / n as f32 * full
+                }
+            })
+        })
+        .collect();
+    let mut out = Vec::with_capacity(core.len());
+    for r in core.r0..core.r1 {
+        for c in core.c0..core.c1 {
+            let win = window_of(r, c, mid);
+            let mut best = f32::NAN;
+            for rr in win.r0..win.r1 {
+                for cc in win.c0..win.c1 {
+                    let x = window_score[(rr - mid.r0) * mw + cc - mid.c0];
+                    if x.is_finite() && (best.is_nan() || x < best) {
+                        best = x;
+                    }
+                }
+            }
+            out.push((best, pixel_cost[(r - outer.r0) * ow + c - outer.c0]));
+        }
+    }
+    out
+}
+
+/// Per pixel, the accepted tile (among the pixel's own and its eight
+/// neighbours) whose trajectory the pixel follows, or `None` for the global
+/// model: the candidate of least [`aggregated_cost`], kept only when it
+/// beats the global model's (the zero residual trajectory) by `margin`.
+/// Each candidate is judged by the consistency of the samples along its
+/// own trajectory, not against a template built along the current field
+/// (which would favour whichever field built it).
+fn pick_trajectories(
+    groups: Groups<'_>,
+    traj: &[Vec<[f64; 2]>],
+    accepted: &[bool],
+    grid: TileGrid,
+    huber_k: f64,
+    margin: f64,
+) -> Vec<Option<usize>> {
+    let (rows, cols) = (groups.0[0].rows, groups.0[0].cols);
+    let TileGrid { tile, trows, tcols } = grid;
+    if !accepted.contains(&true) {
+        return vec![None; rows * cols];
+    }
+    let whole = Rect {
+        r0: 0,
+        r1: rows,
+        c0: 0,
+        c1: cols,
+    };
+    let zero = vec![[0.0, 0.0]; traj.first().map_or(0, Vec::len)];
+    // a pixel's own evidence vetoes a trajectory that its window chose
+    // when the global model fits the pixel better by two standard
+    // deviations of a chi-square difference of `2 (J - 1)` degrees of freedom
+    let own_margin = 2.0 * (2.0 * margin).sqrt();
+    let base = aggregated_cost(groups, &zero, whole, huber_k);
+    // each accepted tile's cost over the 3 x 3 tiles around it (the pixels
+    // that may choose it)
+    let near = |t: usize| {
+        let (tr, tc) = (t / tcols, t % tcols);
+        Rect {
+            r0: tr.saturating_sub(1) * tile,
+            r1: ((tr + 2).min(trows) * tile).min(rows),
+            c0: tc.saturating_sub(1) * tile,
+            c1: ((tc + 2).min(tcols) * tile).min(cols),
+        }
+    };
+    let cand_cost: Vec<Option<Vec<(f32, f32)>>> = (0..trows * tcols)
+        .into_par_iter()
+        .map(|t| accepted[t].then(|| aggregated_cost(groups, &traj[t], near(t), huber_k)))
+        .collect();
+    (0..rows * cols)
+        .into_par_iter()
+        .map(|i| {
+            let (r, c) = (i / cols, i % cols);
+            let (tr, tc) = (r / tile, c / tile);
+            let mut best: Option<(f32, f32, usize)> = None;
+            for ntr in tr.saturating_sub(1)..(tr + 2).min(trows) {
+                for ntc in tc.saturating_sub(1)..(tc + 2).min(tcols) {
+                    let t = ntr * tcols + ntc;
+                    let Some(costs) = &cand_cost[t] else {
+                        continue;
+                    };
+                    let n = near(t);
+                    let (cst, own) = costs[(r - n.r0) * (n.c1 - n.c0) + c - n.c0];
+                    if cst.is_finite() && best.is_none_or(|b| cst < b.0) {
+                        best = Some((cst, own, t));
+                    }
+                }
+            }
+            let (b, b_own) = base[i];
+            let (cst, own, t) = best?;
+            let window_prefers = !b.is_finite() || f64::from(cst) < f64::from(b) - margin;
+            let own_vetoes = f64::from(b_own) < f64::from(own) - own_margin;
+            (window_prefers && !own_vetoes).then_some(t)
+        })
+        .collect()
+}
+
 #[derive(Debug, Clone, Copy)]
 struct Rect {
     r0: usize,
@@ -524,6 +906,9 @@ pub(crate) fn estimate(
                         *vj = ctx.match_group(j, rect, traj[t][j], 1, lambda);
                     }
                 }
+                // the lowest-order polynomial in time within the tolerance
+                // of the matched vectors
+                v = smooth_trajectory(&v, &s.times);
                 // likelihood-ratio test against "no residual motion"
                 let mut gain = 0.0;
                 for (j, &vj) in v.iter().enumerate() {
@@ -540,48 +925,15 @@ pub(crate) fn estimate(
             .collect();
 
         // Per-pixel choice among the global model and neighbouring tiles.
-        let margin = dof;
         let mut next = zero_field();
-        let picks: Vec<Option<usize>> = (0..rows * cols)
-            .into_par_iter()
-            .map(|i| {
-                let (r, c) = (i / cols, i % cols);
-                let (tr, tc) = (r / tile, c / tile);
-                let win = Rect {
-                    r0: r.saturating_sub(2),
-                    r1: (r + 3).min(rows),
-                    c0: c.saturating_sub(2),
-                    c1: (c + 3).min(cols),
-                };
-                let mut cands = Vec::new();
-                for ntr in tr.saturating_sub(1)..(tr + 2).min(trows) {
-                    for ntc in tc.saturating_sub(1)..(tc + 2).min(tcols) {
-                        let t = ntr * tcols + ntc;
-                        if accepted[t] {
-                            cands.push(t);
-                        }
-                    }
-                }
-                if cands.is_empty() {
-                    return None;
-                }
-                let cost = |cx: &Ctx, v: &dyn Fn(usize) -> [f64; 2]| -> f64 {
-                    (0..groups).map(|j| cx.loss(j, win, v(j))).sum()
-                };
-                let base = cost(&ctx, &|_| [0.0, 0.0]);
-                let mut best: Option<(f64, usize)> = None;
-                for &t in &cands {
-                    let cst = cost(cand_ctx, &|j| traj[t][j]);
-                    if cst.is_finite() && best.is_none_or(|b| cst < b.0) {
-                        best = Some((cst, t));
-                    }
-                }
-                match best {
-                    Some((cst, t)) if !base.is_finite() || cst < base - margin => Some(t),
-                    _ => None,
-                }
-            })
-            .collect();
+        let picks = pick_trajectories(
+            (comp, vscale, noise),
+            &traj,
+            &accepted,
+            TileGrid { tile, trows, tcols },
+            s.huber_k,
+            dof,
+        );
         for (i, p) in picks.iter().enumerate() {
             if let Some(t) = *p {
                 next.mask[i] = true;

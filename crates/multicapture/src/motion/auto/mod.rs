@@ -694,7 +694,7 @@ pub fn estimate_motion(
     } else {
         choose_local(&data, &mean_all, static_noise, opts)
     };
-    let lgroups = make_groups(n, lgroup);
+    let lgroups = local_groups(n, lgroup, data.mode);
     let lcentres: Vec<f64> = lgroups.iter().map(Group::centre).collect();
     let local_field = if opts.local && lgroups.len() >= 2 {
         progress.start("motion: local fit", 1);
@@ -733,6 +733,7 @@ pub fn estimate_motion(
                 penalty_scale: opts.penalty_scale,
                 huber_k: opts.huber_k,
                 significance_sigma: opts.significance_sigma,
+                times: lcentres.clone(),
             },
         );
         progress.inc(1);
@@ -811,6 +812,26 @@ fn fit_stride(crb_px: f64, target_px: f64) -> usize {
     }
     let k = 0.5 * (target_px / crb_px).powi(2);
     (k.floor() as usize).clamp(1, MAX_FIT_STRIDE)
+}
+
+/// The local stage's groups: [`make_groups`], each after the first starting
+/// one read later in non-destructive mode, so that no two groups share a
+/// read. Consecutive group means `(Q_b - Q_a) / (b - a)` would otherwise
+/// hold the read between them with opposite signs: a reference built from
+/// a group's neighbours is then anticorrelated with it at zero motion, the
+/// residual of "no motion" is noisier than the model says, and any shift
+/// looks better than none (measured: jittering whole-pixel trajectories
+/// accepted all over a static background with 3 groups of 5 captures).
+fn local_groups(n: usize, g: usize, mode: ReadMode) -> Vec<Group> {
+    let mut groups = make_groups(n, g);
+    if mode == ReadMode::Nondestructive {
+        for grp in groups.iter_mut().skip(1) {
+            if grp.b > grp.a + 1 {
+                grp.a += 1;
+            }
+        }
+    }
+    groups
 }
 
 /// Side (pixels) of the tiles that the global fit may leave out as outliers.

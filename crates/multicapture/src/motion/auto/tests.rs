@@ -507,9 +507,12 @@ fn moving_object_over_static_background() {
     // at capture N), but tiles that straddle its edge kept a compromise
     // trajectory that the later passes' references, built along the field
     // with the group itself included, confirmed; with leave-one-out
-    // references in every pass, 0.41. The assertion guards against
+    // references in every pass, 0.41. With tiles in capture-1 coordinates,
+    // smooth (constant-velocity) tile trajectories, the per-pixel choice by
+    // the consistency along each candidate's own trajectory and no read
+    // shared between local groups, 0.66. The assertion guards against
     // regressions.
-    assert!(frac > 0.4, "only {frac} of the object's pixels correct");
+    assert!(frac > 0.6, "only {frac} of the object's pixels correct");
     assert!(obj_e < 1.0, "object EPE {obj_e}");
 }
 
