@@ -547,14 +547,14 @@ struct TileGrid {
 /// groups. A scene point followed along its own trajectory gives `J`
 /// samples of one photocurrent, and a chi-square of `J` terms of mean about
 /// `J - 1`; a trajectory that crosses other surfaces does not. NaN where
-/// under half the groups have data. `scratch` holds `(s_j, var_j)`.
+/// under half the groups have data. `scratch` holds the samples.
 fn consistency_cost(
     (comp, vscale, noise): Groups<'_>,
     v: &[[f64; 2]],
     r: usize,
     c: usize,
     huber_k: f64,
-    scratch: &mut Vec<(f64, f64)>,
+    scratch: &mut Vec<TrackSample>,
 ) -> f32 {
     scratch.clear();
     let (mut sum, mut grad2, mut ngrad) = (0.0, 0.0, 0usize);
@@ -564,16 +564,21 @@ fn consistency_cost(
         if x.is_nan() {
             continue;
         }
-        // the global warp's variance factor at the nearest pixel, times
-        // the factor of this interpolation
-        let (nr, nc) = (sr.round() as usize, sc.round() as usize);
-        let f = f64::from(vscale[j].at(nr.min(comp[j].rows - 1), nc.min(comp[j].cols - 1)))
-            * bilinear_variance_factor(vj[0], vj[1]);
-        scratch.push((f64::from(x), f));
+        let p = &comp[j];
+        let (nr, nc) = (
+            (sr.round() as usize).min(p.rows - 1),
+            (sc.round() as usize).min(p.cols - 1),
+        );
+        scratch.push(TrackSample {
+            value: f64::from(x),
+            var: 0.0,
+            // the global warp's variance factor at the nearest pixel
+            pixel_factor: f64::from(vscale[j].at(nr, nc)),
+            group: j,
+        });
         sum += f64::from(x);
         // squared central-difference gradient at the nearest pixel (noisy:
         // its noise share is taken off below)
-        let p = &comp[j];
         let (nr, nc) = (
             nr.clamp(1, p.rows.saturating_sub(2)),
             nc.clamp(1, p.cols.saturating_sub(2)),
@@ -591,41 +596,60 @@ fn consistency_cost(
         return f32::NAN;
     }
     let level = (sum / n as f64) as f32;
-    let mut var_sum = 0.0;
-    for (j, (_, f)) in scratch.iter_mut().enumerate() {
-        *f *= noise[j].variance(level, 0);
-        var_sum += *f;
+    // per sample: the pixel noise, times the factor of this interpolation;
+    // a central difference carries half a pixel's noise variance per axis
+    let mut pixel_var_sum = 0.0;
+    for t in scratch.iter_mut() {
+        let pixel_var = t.pixel_factor * noise[t.group].variance(level, 0);
+        let [dr, dc] = v[t.group];
+        t.var = pixel_var * bilinear_variance_factor(dr, dc);
+        pixel_var_sum += pixel_var;
     }
     let model_var = if ngrad > 0 {
-        let signal_grad2 = grad2 / ngrad as f64 - var_sum / n as f64;
+        let signal_grad2 = grad2 / ngrad as f64 - pixel_var_sum / n as f64;
         TRACK_TOLERANCE_PX * TRACK_TOLERANCE_PX * signal_grad2.max(0.0)
     } else {
         0.0
     };
-    for (_, var) in scratch.iter_mut() {
-        *var += model_var;
+    let mut var_sum = 0.0;
+    for t in scratch.iter_mut() {
+        t.var += model_var;
+        var_sum += t.var;
     }
-    var_sum += n as f64 * model_var;
-    // the trajectory as seen up to group `len` (a point occluded later is
-    // seen only so far), each dropped group at `DROP_PRICE`
+    // the trajectory as seen up to its `len`-th sample (a point occluded
+    // later is seen only so far), each dropped group at `DROP_PRICE`
     let mut best = f64::INFINITY;
     let (mut prefix_sum, mut prefix_var) = (sum, var_sum);
     for len in (2..=n).rev() {
         let m = (len - 1) as f64;
         let mut cost = (n - len) as f64 * DROP_PRICE;
-        for &(x, var) in &scratch[..len] {
-            let others = (prefix_sum - x) / m;
-            let others_var = (prefix_var - var) / (m * m);
-            cost += huber_loss((x - others) / (var + others_var).sqrt(), huber_k);
+        for t in &scratch[..len] {
+            let others = (prefix_sum - t.value) / m;
+            let others_var = (prefix_var - t.var) / (m * m);
+            cost += huber_loss((t.value - others) / (t.var + others_var).sqrt(), huber_k);
         }
         best = best.min(cost);
-        prefix_sum -= scratch[len - 1].0;
-        prefix_var -= scratch[len - 1].1;
+        prefix_sum -= scratch[len - 1].value;
+        prefix_var -= scratch[len - 1].var;
+        // a shorter prefix pays at least its dropped groups
         if (n - len + 1) as f64 * DROP_PRICE >= best {
             break;
         }
     }
     (best * v.len() as f64 / n as f64) as f32
+}
+
+/// One group's sample along a trajectory, in [`consistency_cost`].
+#[derive(Debug, Clone, Copy)]
+struct TrackSample {
+    /// the interpolated group mean (electrons per capture)
+    value: f64,
+    /// its noise variance, the trajectory tolerance included
+    var: f64,
+    /// the global warp's variance factor at the nearest pixel
+    pixel_factor: f64,
+    /// the group
+    group: usize,
 }
 
 /// The aggregated cost of trajectory `v` at the pixels of `core`: per pixel,
@@ -741,10 +765,13 @@ fn pick_trajectories(
         c1: cols,
     };
     let zero = vec![[0.0, 0.0]; traj.first().map_or(0, Vec::len)];
-    // a pixel's own evidence vetoes a trajectory that its window chose
-    // when the global model fits the pixel better by two standard
-    // deviations of a chi-square difference of `2 (J - 1)` degrees of freedom
-    let own_margin = 2.0 * (2.0 * margin).sqrt();
+    // a pixel's own evidence vetoes a trajectory that its window chose when
+    // the samples along it are implausible at the pixel itself: a
+    // chi-square of `J - 1` degrees of freedom three standard deviations
+    // high (a background point beside a moving object, whose window reaches
+    // into the object)
+    let own_dof = margin / 2.0;
+    let own_bound = own_dof + 3.0 * (2.0 * own_dof).sqrt();
     let base = aggregated_cost(groups, &zero, whole, huber_k);
     // each accepted tile's cost over the 3 x 3 tiles around it (the pixels
     // that may choose it)
@@ -780,10 +807,10 @@ fn pick_trajectories(
                     }
                 }
             }
-            let (b, b_own) = base[i];
+            let (b, _) = base[i];
             let (cst, own, t) = best?;
             let window_prefers = !b.is_finite() || f64::from(cst) < f64::from(b) - margin;
-            let own_vetoes = f64::from(b_own) < f64::from(own) - own_margin;
+            let own_vetoes = f64::from(own) > own_bound;
             (window_prefers && !own_vetoes).then_some(t)
         })
         .collect()
