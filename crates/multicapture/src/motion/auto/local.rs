@@ -993,3 +993,211 @@ pub(crate) fn estimate(
     }
     field
 }
+
+#[cfg(test)]
+mod tests {
+    use rand::SeedableRng;
+    use rand::rngs::StdRng;
+    use rand_distr::{Distribution, Normal};
+
+    use super::*;
+
+    /// Group times of 16 captures in groups of 2, each after the first one
+    /// read shorter (as `local_groups` cuts them).
+    fn gapped_times() -> Vec<f64> {
+        let mut t = vec![1.5];
+        t.extend((2..=8).map(|j| 2.0 * j as f64));
+        t
+    }
+
+    #[test]
+    fn smooth_trajectory_keeps_a_line_and_smooths_whole_pixel_steps() {
+        let times = gapped_times();
+        // a line comes back as it is
+        let line: Vec<[f64; 2]> = times.iter().map(|t| [0.4 * t - 0.6, -0.7 * t]).collect();
+        for (a, b) in smooth_trajectory(&line, &times).iter().zip(&line) {
+            assert!((a[0] - b[0]).abs() < 1e-9 && (a[1] - b[1]).abs() < 1e-9);
+        }
+        // a motion of 0.625 px per capture that steps by whole pixels: the
+        // fit recovers the rate (the group vectors alone are up to half a
+        // pixel off it)
+        let steps: Vec<[f64; 2]> = times.iter().map(|t| [0.0, (0.625 * t).round()]).collect();
+        let smooth = smooth_trajectory(&steps, &times);
+        let slope = (smooth[7][1] - smooth[0][1]) / (times[7] - times[0]);
+        assert!((slope - 0.625).abs() < 0.03, "slope {slope}");
+        // a jump of 4 px halfway is no polynomial of low order: kept
+        let jump: Vec<[f64; 2]> = (0..8)
+            .map(|j| [0.0, if j < 4 { 0.0 } else { 4.0 }])
+            .collect();
+        assert_eq!(smooth_trajectory(&jump, &times), jump);
+    }
+
+    /// `J` flat group images of `rows x cols` with independent Gaussian
+    /// noise of variance `var`, and their noise model.
+    fn noisy_flat_groups(
+        groups: usize,
+        rows: usize,
+        cols: usize,
+        var: f64,
+        seed: u64,
+    ) -> (Vec<Plane>, Vec<Plane>, Vec<NoiseModel>) {
+        let mut rng = StdRng::seed_from_u64(seed);
+        let normal = Normal::new(0.0, var.sqrt()).unwrap();
+        let comp = (0..groups)
+            .map(|_| {
+                let mut p = Plane::filled(rows, cols, 0.0);
+                for x in &mut p.data {
+                    *x = (1000.0 + normal.sample(&mut rng)) as f32;
+                }
+                p
+            })
+            .collect();
+        let vscale = vec![Plane::filled(rows, cols, 1.0); groups];
+        let noise = vec![
+            NoiseModel {
+                alpha: 0.0,
+                beta: var
+            };
+            groups
+        ];
+        (comp, vscale, noise)
+    }
+
+    /// Mean consistency cost over the interior pixels.
+    fn mean_cost(g: Groups<'_>, v: &[[f64; 2]], rows: usize, cols: usize) -> f64 {
+        let mut scratch = Vec::new();
+        let (mut sum, mut n) = (0.0, 0usize);
+        for r in 8..rows - 8 {
+            for c in 8..cols - 8 {
+                let x = consistency_cost(g, v, r, c, 2.5, &mut scratch);
+                if !x.is_nan() {
+                    sum += f64::from(x);
+                    n += 1;
+                }
+            }
+        }
+        sum / n as f64
+    }
+
+    #[test]
+    fn consistency_cost_does_not_favour_fractional_trajectories() {
+        // On pure noise every trajectory is as consistent as any other: the
+        // interpolation's lower noise must be in the samples' variance. Per
+        // pixel the cost has a standard deviation of about
+        // sqrt(2 (J - 1)) = 3.7; over 48 x 48 pixels, with neighbouring
+        // costs of a fractional trajectory sharing source pixels (at most 4
+        // per sample, so at least 2304 / 4 independent), the standard error
+        // of a mean is below 3.7 / 24 = 0.16 and of the difference below
+        // 0.22: 5 of those is 1.1. Leaving the factor out would lower the
+        // fractional mean by about half (variance factors 0.5 to 0.3).
+        let (rows, cols, groups) = (64, 64, 8);
+        let (comp, vscale, noise) = noisy_flat_groups(groups, rows, cols, 900.0, 3);
+        let g = (comp.as_slice(), vscale.as_slice(), noise.as_slice());
+        let zero = vec![[0.0, 0.0]; groups];
+        let fractional: Vec<[f64; 2]> = (0..groups)
+            .map(|j| [0.37 * j as f64, -0.21 * j as f64])
+            .collect();
+        let (a, b) = (
+            mean_cost(g, &zero, rows, cols),
+            mean_cost(g, &fractional, rows, cols),
+        );
+        eprintln!("mean consistency cost: null {a:.3}, fractional {b:.3}");
+        assert!((a - b).abs() < 1.1, "null {a}, fractional {b}");
+        // and both near what 7 chi-square degrees of freedom give, less the
+        // truncation's savings
+        assert!(a > 4.0 && a < 7.5, "null {a}");
+    }
+
+    #[test]
+    fn local_groups_share_no_read() {
+        for g in 2..=8 {
+            let groups = super::super::local_groups_for_tests(16, g, true);
+            for w in groups.windows(2) {
+                assert!(
+                    w[1].0 > w[0].1,
+                    "g {g}: groups {:?} and {:?} share a read",
+                    w[0],
+                    w[1]
+                );
+            }
+            // destructive reads share nothing: the groups stay whole
+            let whole = super::super::local_groups_for_tests(16, g, false);
+            for w in whole.windows(2) {
+                assert_eq!(w[1].0, w[0].1);
+            }
+        }
+    }
+
+    #[test]
+    fn pick_keeps_a_motion_boundary_where_it_is() {
+        // A textured object fills columns >= 32 at group 0 and moves right
+        // by 1 px per group over a textured static background, uncovering
+        // it. Every tile that starts at column >= 32 is accepted with the
+        // object's trajectory. The choice must follow the object's edge at
+        // capture-1 coordinates to within a pixel on both sides.
+        let (rows, cols, groups, edge) = (48, 64, 6, 32usize);
+        let texture = |seed: u64| {
+            let mut rng = StdRng::seed_from_u64(seed);
+            let normal = Normal::new(0.0, 1.0).unwrap();
+            (0..rows * (cols + groups))
+                .map(|_| 1000.0 + 300.0 * normal.sample(&mut rng))
+                .collect::<Vec<f64>>()
+        };
+        let (background, object) = (texture(1), texture(2));
+        let w = cols + groups;
+        let (mut comp, vscale, noise) = noisy_flat_groups(groups, rows, cols, 400.0, 4);
+        for (j, p) in comp.iter_mut().enumerate() {
+            for r in 0..rows {
+                for c in 0..cols {
+                    let truth = if c >= edge + j {
+                        object[r * w + c - j]
+                    } else {
+                        background[r * w + c]
+                    };
+                    let i = r * cols + c;
+                    p.data[i] += (truth - 1000.0) as f32;
+                }
+            }
+        }
+        let tile = 8;
+        let (trows, tcols) = (rows / tile, cols / tile);
+        let moving: Vec<[f64; 2]> = (0..groups).map(|j| [0.0, j as f64]).collect();
+        let accepted: Vec<bool> = (0..trows * tcols)
+            .map(|t| (t % tcols) * tile >= edge)
+            .collect();
+        let traj: Vec<Vec<[f64; 2]>> = accepted
+            .iter()
+            .map(|&a| {
+                if a {
+                    moving.clone()
+                } else {
+                    vec![[0.0, 0.0]; groups]
+                }
+            })
+            .collect();
+        let picks = pick_trajectories(
+            (&comp, &vscale, &noise),
+            &traj,
+            &accepted,
+            TileGrid { tile, trows, tcols },
+            2.5,
+            2.0 * (groups as f64 - 1.0),
+        );
+        let mut wrong = 0;
+        for r in 0..rows {
+            for c in 0..cols {
+                let moving_here = picks[r * cols + c].is_some();
+                if (c + 1 < edge && moving_here) || (c > edge && !moving_here) {
+                    wrong += 1;
+                }
+            }
+        }
+        eprintln!("wrong {wrong}");
+        // measured 0; with centred windows instead of the best window that
+        // holds the pixel, 48 (a column too many)
+        assert!(
+            wrong <= rows / 4,
+            "{wrong} pixels more than a pixel off the edge"
+        );
+    }
+}

@@ -834,6 +834,24 @@ fn local_groups(n: usize, g: usize, mode: ReadMode) -> Vec<Group> {
     groups
 }
 
+/// [`local_groups`] as `(a, b)` pairs, for the local stage's tests.
+#[cfg(test)]
+pub(super) fn local_groups_for_tests(
+    n: usize,
+    g: usize,
+    nondestructive: bool,
+) -> Vec<(usize, usize)> {
+    let mode = if nondestructive {
+        ReadMode::Nondestructive
+    } else {
+        ReadMode::Destructive
+    };
+    local_groups(n, g, mode)
+        .iter()
+        .map(|g| (g.a, g.b))
+        .collect()
+}
+
 /// Side (pixels) of the tiles that the global fit may leave out as outliers.
 const OUTLIER_TILE: usize = 8;
 
