@@ -532,6 +532,11 @@ const TRACK_TOLERANCE_PX: f64 = 0.25;
 /// occluded one saves the large costs of the groups it no longer sees.
 const DROP_PRICE: f64 = 1.5;
 
+/// The largest Cramer-Rao standard deviation (pixels, in the tile's worst
+/// direction, one group against the reference) of a tile whose trajectory
+/// the local stage may accept.
+const MAX_TILE_CRB_PX: f64 = 0.25;
+
 /// How the image is cut into tiles.
 #[derive(Debug, Clone, Copy)]
 struct TileGrid {
@@ -871,6 +876,31 @@ pub(crate) fn estimate(
     let threshold = dof + s.significance_sigma * (2.0 * dof).sqrt();
 
     let rects: Vec<Rect> = (0..trows * tcols).map(rect_of).collect();
+    // Tiles whose content cannot fix a vector (flat, or one straight
+    // edge) are never accepted: a search over such a tile finds whichever
+    // shift the noise favours, and the likelihood-ratio test, whose
+    // chi-square assumes a determined vector, passes it.
+    let determined: Vec<bool> = {
+        let (gr, gc) = reference.gradient();
+        let jf = groups as f64;
+        let group_noise = NoiseModel {
+            alpha: noise.iter().map(|m| m.alpha).sum::<f64>() / jf,
+            beta: noise.iter().map(|m| m.beta).sum::<f64>() / jf,
+        };
+        rects
+            .iter()
+            .map(|r| {
+                super::translation_crb(
+                    &reference,
+                    &gr,
+                    &gc,
+                    (r.r0, r.r1, r.c0, r.c1),
+                    |t| group_noise.variance(t, 0) + ref_noise.variance(t, 0),
+                    |t| ref_noise.variance(t, 0),
+                ) <= MAX_TILE_CRB_PX
+            })
+            .collect()
+    };
     // the mean of `J - 1` groups
     let loo_noise = {
         let jf = groups as f64;
@@ -941,7 +971,7 @@ pub(crate) fn estimate(
                 for (j, &vj) in v.iter().enumerate() {
                     gain += ctx.loss(j, rect, [0.0, 0.0]) - cand_ctx.loss(j, rect, vj);
                 }
-                let accepted = gain.is_finite() && gain > threshold;
+                let accepted = determined[t] && gain.is_finite() && gain > threshold;
                 (v, accepted)
             })
             .collect();

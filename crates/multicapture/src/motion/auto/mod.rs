@@ -1236,7 +1236,12 @@ fn choose_local(
     let max_g = (n / 2).max(1);
     let (gr, gc) = template.gradient();
     let median_crb = |g: usize, tile: usize| -> f64 {
-        let grp = Group { a: 0, b: g };
+        // a typical local group: one read shorter after the first in
+        // non-destructive mode (`local_groups`)
+        let grp = local_groups(n, g, data.mode)
+            .get(1)
+            .copied()
+            .unwrap_or(Group { a: 0, b: g });
         let m = data.group_noise(&grp);
         let groups = (n / g).max(1) as f64;
         let mut crbs = Vec::new();
