@@ -98,7 +98,8 @@ pub struct AutoMotionOptions {
     pub local: bool,
     /// Captures per group for the global fit (`None`: from the SNR).
     pub global_group: Option<usize>,
-    /// Captures per group for the local fit (`None`: from the SNR).
+    /// Captures per group for the local fit (`None`: a quarter of the
+    /// captures, four groups).
     pub local_group: Option<usize>,
     /// Side of a local tile in pixels (`None`: from the SNR, 8 to 16).
     pub tile_px: Option<usize>,
@@ -111,7 +112,7 @@ pub struct AutoMotionOptions {
     /// global translation, used to choose `global_group`.
     pub target_global_px: f64,
     /// Target standard deviation (pixels) of a median tile's vector, used to
-    /// choose `local_group` and `tile_px`.
+    /// choose `tile_px`.
     pub target_local_px: f64,
     /// Local search radius (pixels) around the predicted vector in the first pass.
     pub search_radius_px: usize,
@@ -1217,15 +1218,37 @@ struct GlobalFit {
     template: Plane,
 }
 
-/// Chooses the local group size and tile side: the smallest tile (then the
-/// smallest group for it) whose median tile's translation bound meets the
-/// target. Tile side first: a moving object's boundary is resolved by its
-/// tiles (a tile that straddles it keeps a compromise trajectory), while
-/// its motion in time is interpolated between group centres, which for
-/// steady motion needs few groups (measured on `reproduce motion`'s object
-/// scenes: +0.0 / +0.3 / +0.8 dB over group first, other cases unchanged;
-/// on the moving-square test object EPE 0.86 -> 0.50 px). An object that
-/// accelerates is followed less closely by fewer groups.
+/// How many groups the local stage splits the exposure into (when the
+/// stack has enough captures; fewer captures give one capture per group).
+///
+/// Fixed, not chosen from the SNR like the global groups, because the
+/// local stage needs more from its groups than a precise vector:
+/// - *fewer* groups blur a moving object over more of its path inside each
+///   group and leave the per-pixel choice (`local::pick_trajectories`) a
+///   consistency test of `J - 1` degrees of freedom: with 2 groups, one,
+///   too weak to tell an object's pixels from the background it uncovers
+///   (measured on `reproduce motion`'s object case, cameraman: 2 groups of
+///   8, which the Cramer-Rao rule of the global groups picks there for its
+///   flat sky, -3.5 dB from oracle; 4 groups -0.7 dB);
+/// - *more* groups each lose a capture in non-destructive mode (the read
+///   they would share, `local_groups`: 7 of 16 captures with 8 groups) and
+///   are noisier (dead-leaves: 8 groups of 2, -2.3 dB; 4 groups -1.4 dB).
+///
+/// Measured on the object case over 6 seeds, 16 captures (auto - oracle,
+/// dB, dead-leaves / cameraman / lena): 2 groups (`local_group` 8) -5.8 /
+/// -3.5 / -2.0, 3 groups -2.8 / -2.5 / -1.1, 4 groups -1.4 / -0.7 / -1.2,
+/// 5 groups -3.2 / -2.3 / -1.5; the other cases do not change. Spot checks
+/// at 8 and 32 captures (one seed) put 4 groups within 0.7 dB of the best
+/// of 2, 4 and 8 captures per group.
+const LOCAL_GROUP_COUNT: usize = 4;
+
+/// Chooses the local group size and tile side. The group size gives
+/// [`LOCAL_GROUP_COUNT`] groups; the tile side is the smallest of 8, 12
+/// and 16 pixels whose median tile's translation bound, one such group
+/// against the template, meets the target (else 16): a moving object's
+/// boundary is resolved by its tiles (a tile that straddles it keeps a
+/// compromise trajectory), and a tile too small for the noise gives noisy
+/// trajectories that the background then follows.
 fn choose_local(
     data: &Prepared,
     template: &Plane,
@@ -1233,9 +1256,11 @@ fn choose_local(
     opts: &AutoMotionOptions,
 ) -> (usize, usize) {
     let n = data.n;
-    let max_g = (n / 2).max(1);
+    let g = opts
+        .local_group
+        .unwrap_or((n / LOCAL_GROUP_COUNT).max(1));
     let (gr, gc) = template.gradient();
-    let median_crb = |g: usize, tile: usize| -> f64 {
+    let median_crb = |tile: usize| -> f64 {
         // a typical local group: one read shorter after the first in
         // non-destructive mode (`local_groups`)
         let grp = local_groups(n, g, data.mode)
@@ -1266,25 +1291,14 @@ fn choose_local(
         crbs.sort_by(f64::total_cmp);
         crbs[crbs.len() / 2]
     };
-    let tiles: Vec<usize> = match opts.tile_px {
-        Some(t) => vec![t],
-        None => vec![8, 12, 16],
+    let tile = match opts.tile_px {
+        Some(t) => t,
+        None => [8, 12, 16]
+            .into_iter()
+            .find(|&t| median_crb(t) <= opts.target_local_px)
+            .unwrap_or(16),
     };
-    // At most 8 groups: object motion is interpolated in time between them,
-    // and the local stage's cost grows with their number.
-    let min_g = n.div_ceil(8).min(max_g);
-    let gs: Vec<usize> = match opts.local_group {
-        Some(g) => vec![g],
-        None => (min_g..=max_g).collect(),
-    };
-    for &t in &tiles {
-        for &g in &gs {
-            if median_crb(g, t) <= opts.target_local_px {
-                return (g, t);
-            }
-        }
-    }
-    (*gs.last().unwrap_or(&max_g), *tiles.last().unwrap_or(&16))
+    (g, tile)
 }
 
 /// The largest distance (pixels) by which two warps place a sensor corner
