@@ -14,7 +14,9 @@
 //!    mode the read noise telescopes: `Var = g mu + 2 sigma_r^2`), with `g`
 //!    the smallest size whose Cramer-Rao bound on a translation, computed from
 //!    the data's own gradients and noise model, meets a target
-//!    ([`AutoMotionOptions::target_global_px`], `target_local_px`).
+//!    ([`AutoMotionOptions::target_global_px`]). The local stage always uses
+//!    four groups and chooses its tile side from the bound
+//!    (`target_local_px`; see `LOCAL_GROUP_COUNT` for why).
 //! 2. **Global model** ([`GlobalModelKind`]: translation, rotation +
 //!    translation, affine) per group, fitted to a high-SNR template by robust
 //!    (Huber, IRLS), noise-weighted, coarse-to-fine inverse-compositional
@@ -58,9 +60,9 @@
 //! of a row-scrambled lattice, `k` (1 to 16) chosen so that the Cramer-Rao
 //! bound of the subsample still meets the target (`fit_stride`), so on a
 //! large or bright image the Gauss-Newton sums grow more slowly than the
-//! pixel count. Iterations stop at a tenth of a standard deviation. Groups
-//! are `N / g`, so the cost grows with captures only as fast as the
-//! groups the SNR allows. The local stage costs pixels x groups x
+//! pixel count. Iterations stop at a tenth of a standard deviation. Global
+//! groups are `N / g`, so their cost grows with captures only as fast as
+//! the groups the SNR allows. The local stage costs pixels x groups (four) x
 //! `(2 radius + 1)^2` per pass (passes end when no tile is accepted). The
 //! motion magnitude enters only through the pyramid depth (capture-to-capture
 //! motion up to about `2^(levels-1)` pixels is caught by the pyramid; the
@@ -1256,9 +1258,7 @@ fn choose_local(
     opts: &AutoMotionOptions,
 ) -> (usize, usize) {
     let n = data.n;
-    let g = opts
-        .local_group
-        .unwrap_or((n / LOCAL_GROUP_COUNT).max(1));
+    let g = opts.local_group.unwrap_or((n / LOCAL_GROUP_COUNT).max(1));
     let (gr, gc) = template.gradient();
     let median_crb = |tile: usize| -> f64 {
         // a typical local group: one read shorter after the first in
