@@ -535,7 +535,7 @@ const CONVERGED_STEP_Z2: f64 = 0.01;
 /// the bilinear template, flat on one side of every edge and interpolated
 /// across it on the other, would bias the fit).
 #[inline]
-fn lattice_phase(r: usize, stride: usize) -> usize {
+pub(crate) fn lattice_phase(r: usize, stride: usize) -> usize {
     let h = (r as u64 ^ 0x5851_F42D_4C95_7F2D).wrapping_mul(0x9E37_79B9_7F4A_7C15);
     ((h >> 32) % stride as u64) as usize
 }

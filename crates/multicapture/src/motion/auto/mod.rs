@@ -545,6 +545,7 @@ pub fn estimate_motion(
                                 noise[j],
                                 &w[j],
                                 opts.huber_k,
+                                stride,
                             )
                         })
                         .sum::<f64>()
@@ -983,7 +984,15 @@ fn track_groups(
         let tpyr = template_pyramid(template.clone(), coarse.coarsest + 1);
         let candidate = |settings: &RegSettings| {
             let f = global::register(&tpyr, &images[j], nm, &init, settings);
-            let loss = group_loss(&template, tnoise, &images[j][0], noise[j], &f.warp, huber_k);
+            let loss = group_loss(
+                &template,
+                tnoise,
+                &images[j][0],
+                noise[j],
+                &f.warp,
+                huber_k,
+                settings.pixel_stride,
+            );
             (loss, f)
         };
         let (from_coarse, from_fine) = rayon::join(|| candidate(coarse), || candidate(fine));
@@ -1000,8 +1009,17 @@ fn track_groups(
 
 /// The robust (Huber) loss of one group mean `img` against `template` seen
 /// through `warp` (template coordinates to image coordinates), noise models
-/// `tnoise` of the template and `noise` of the image, scaled to the full pixel count; infinite for a
-/// singular warp or where under half of the pixels overlap.
+/// `tnoise` of the template and `noise` of the image, over the pixel lattice
+/// of stride `stride` that the registrations use
+/// ([`global::RegSettings::pixel_stride`]), scaled to the lattice's full
+/// pixel count; infinite for a singular warp or where under half of the
+/// lattice overlaps.
+///
+/// On the lattice, not the whole image: the losses compare fits made on
+/// those pixels, so their differences are the likelihood ratios the margins
+/// (`dof + sigma sqrt(2 dof)` in the fitted parameters) are made for, at a
+/// `stride`-th of the cost (these full-image passes were 18% of the motion
+/// stage's time on a 256x256x16 stack at stride 10).
 fn group_loss(
     template: &Plane,
     tnoise: NoiseModel,
@@ -1009,19 +1027,23 @@ fn group_loss(
     noise: NoiseModel,
     warp: &GlobalModel,
     huber_k: f64,
+    stride: usize,
 ) -> f64 {
+    let stride = stride.max(1);
     let Some(inverse) = warp.inverse() else {
         return f64::INFINITY;
     };
     let cols = img.cols;
     // per row (loss, count), summed in row order: the same bits on any
     // thread count
-    let per_row: Vec<(f64, usize)> = (0..img.rows)
+    let per_row: Vec<(f64, usize, usize)> = (0..img.rows)
         .into_par_iter()
         .map(|r| {
             let mut loss = 0.0;
             let mut count = 0usize;
-            for c in 0..cols {
+            let mut lattice = 0usize;
+            for c in (global::lattice_phase(r, stride)..cols).step_by(stride) {
+                lattice += 1;
                 let x = img.data[r * cols + c];
                 let (tr, tc) = inverse.apply(r as f64, c as f64);
                 let t = template.sample(tr, tc);
@@ -1035,15 +1057,14 @@ fn group_loss(
                 loss += global::huber_loss_z2(f64::from(x - t).powi(2) / var, huber_k);
                 count += 1;
             }
-            (loss, count)
+            (loss, count, lattice)
         })
         .collect();
-    let (loss, count) = per_row
-        .iter()
-        .fold((0.0, 0usize), |a, b| (a.0 + b.0, a.1 + b.1));
-    // Scaled to all pixels: a warp must not lower its loss by moving pixels
-    // off the template; under half of them left is no fit.
-    let total = img.rows * cols;
+    let (loss, count, total) = per_row.iter().fold((0.0, 0usize, 0usize), |a, b| {
+        (a.0 + b.0, a.1 + b.1, a.2 + b.2)
+    });
+    // Scaled to the whole lattice: a warp must not lower its loss by moving
+    // pixels off the template; under half of them left is no fit.
     if 2 * count < total {
         f64::INFINITY
     } else {
@@ -1066,6 +1087,7 @@ fn fit_loss(data: &Prepared, fit: &GlobalFit, tnoise: NoiseModel, huber_k: f64) 
                 noise,
                 &fit.warps[j],
                 huber_k,
+                fit.stride,
             )
         })
         .sum()
