@@ -501,7 +501,7 @@ pub fn estimate_motion(
             let fit_template = if pass == 0 {
                 template.clone()
             } else {
-                mask_outlier_tiles(&template, &images, &noise, tnoise, &warps)
+                mask_outlier_tiles(&template, &images, &noise, tnoise, &warps, stride)
             };
             let settings = settings_for(coarse, stride);
             coarse = false;
@@ -865,14 +865,18 @@ const OUTLIER_TILE: usize = 8;
 /// over a smooth background dominates the gradient-weighted fit even when it
 /// covers few pixels). A tile is an outlier when its mean squared normalised
 /// residual exceeds 1.5 times the median tile's plus 6 standard deviations of
-/// a noise-only tile's mean (`sqrt(2 / n)` for `n` residuals).
+/// a noise-only tile's mean (`sqrt(2 / n)` for `n` residuals). The
+/// residuals are taken on the registrations' pixel lattice of stride
+/// `stride`: those are the pixels the masked template is fitted on.
 fn mask_outlier_tiles(
     template: &Plane,
     images: &[Vec<Plane>],
     noise: &[NoiseModel],
     tnoise: NoiseModel,
     warps: &[GlobalModel],
+    stride: usize,
 ) -> Plane {
+    let stride = stride.max(1);
     let (rows, cols) = (template.rows, template.cols);
     let (trows, tcols) = (rows.div_ceil(OUTLIER_TILE), cols.div_ceil(OUTLIER_TILE));
     let inverses: Vec<GlobalModel> = warps.iter().map(|w| w.inverse().unwrap_or(*w)).collect();
@@ -884,7 +888,7 @@ fn mask_outlier_tiles(
             let mut acc = vec![(0.0f64, 0usize); trows * tcols];
             let img = &images[j][0];
             for r in 0..rows {
-                for c in 0..cols {
+                for c in (global::lattice_phase(r, stride)..cols).step_by(stride) {
                     let x = img.data[r * cols + c];
                     let (tr, tc) = inverses[j].apply(r as f64, c as f64);
                     let t = template.sample(tr, tc);
