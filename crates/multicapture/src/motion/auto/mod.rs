@@ -561,6 +561,7 @@ pub fn estimate_motion(
                     fits = tracked;
                 }
             }
+            let previous = std::mem::take(&mut warps);
             warps = fits.iter().map(|f| f.warp).collect();
             // refer to capture 1
             let (s, w) = time_weights(&centres, 1.0);
@@ -570,9 +571,22 @@ pub fn estimate_motion(
                     *wj = wj.compose(&inv);
                 }
             }
+            let change = previous
+                .iter()
+                .zip(&warps)
+                .map(|(a, b)| warp_distance(a, b, rows, cols))
+                .fold(0.0, f64::max);
             progress.inc(1);
             pass += 1;
             template = compensated_mean(&images, &groups, |j| warps[j], rows, cols);
+            // A refinement pass that moved no group's warp by as much as the
+            // precision target has converged: the next one would move them
+            // by a fraction of that again (measured: 0.0096 px, then 0.0017,
+            // against a target of 0.02 on a 256x256x16 textured stack), far
+            // inside the fits' own noise.
+            if pass >= 2 && change < opts.target_global_px {
+                break;
+            }
             tnoise = moving_noise;
             // The first template is blurred by the motion itself; with the
             // sharp compensated one a smaller group may meet the target.
