@@ -895,8 +895,9 @@ fn mask_outlier_tiles(
     let (trows, tcols) = (rows.div_ceil(OUTLIER_TILE), cols.div_ceil(OUTLIER_TILE));
     let inverses: Vec<GlobalModel> = warps.iter().map(|w| w.inverse().unwrap_or(*w)).collect();
     // per tile (sum of z^2, count), accumulated over groups at image pixels
-    // and attributed to the template tile they map to
-    let stats: Vec<(f64, usize)> = (0..images.len())
+    // and attributed to the template tile they map to; the groups' sums are
+    // added in group order (the same bits on any thread count)
+    let per_group: Vec<Vec<(f64, usize)>> = (0..images.len())
         .into_par_iter()
         .map(|j| {
             let mut acc = vec![(0.0f64, 0usize); trows * tcols];
@@ -919,16 +920,14 @@ fn mask_outlier_tiles(
             }
             acc
         })
-        .reduce(
-            || vec![(0.0, 0); trows * tcols],
-            |mut a, b| {
-                for (x, y) in a.iter_mut().zip(b) {
-                    x.0 += y.0;
-                    x.1 += y.1;
-                }
-                a
-            },
-        );
+        .collect();
+    let mut stats = vec![(0.0f64, 0usize); trows * tcols];
+    for acc in &per_group {
+        for (x, y) in stats.iter_mut().zip(acc) {
+            x.0 += y.0;
+            x.1 += y.1;
+        }
+    }
     let means: Vec<Option<f64>> = stats
         .iter()
         .map(|&(s, n)| (n > 0).then(|| s / n as f64))
