@@ -548,6 +548,8 @@ pub fn estimate_motion(
                                 stride,
                             )
                         })
+                        .collect::<Vec<f64>>()
+                        .iter()
                         .sum::<f64>()
                 };
                 // Both are fits of `m` parameters per group to noisy data;
@@ -1107,6 +1109,9 @@ fn fit_loss(data: &Prepared, fit: &GlobalFit, tnoise: NoiseModel, huber_k: f64) 
                 fit.stride,
             )
         })
+        // summed in group order: the same bits on any thread count
+        .collect::<Vec<f64>>()
+        .iter()
         .sum()
 }
 
