@@ -349,7 +349,7 @@ fn track_tiles(
     let mut traj = vec![vec![[0.0f64, 0.0]; groups]; rects.len()];
     // R(x) = mean_i C_i(x + v_i(tile of x)) over the groups tracked so far
     let mut sum = PulledMean::new(rows, cols);
-    sum.add(&comp[0], 1.0, |r, c| (r as f64, c as f64));
+    sum.add_translated(&comp[0], 1.0, 0.0, 0.0);
     for j in 1..groups {
         let reference = sum.mean();
         let (ref_gr, ref_gc) = reference.gradient();

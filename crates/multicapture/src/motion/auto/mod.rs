@@ -977,9 +977,12 @@ fn track_groups(
             (images[0][0].clone(), groups[0].size())
         } else {
             let warp = fits[j - 1].warp;
-            running.add(&images[j - 1][0], groups[j - 1].size() as f64, |r, c| {
-                warp.apply(r as f64, c as f64)
-            });
+            add_warped(
+                &mut running,
+                &images[j - 1][0],
+                groups[j - 1].size() as f64,
+                &warp,
+            );
             (running.mean(), groups[..j].iter().map(Group::size).sum())
         };
         // noise of a capture-weighted mean of `j` group means
@@ -1465,10 +1468,19 @@ fn compensated_mean(
 ) -> Plane {
     let mut mean = PulledMean::new(rows, cols);
     for (j, g) in groups.iter().enumerate() {
-        let w = warp(j);
-        mean.add(&images[j][0], g.size() as f64, |r, c| {
-            w.apply(r as f64, c as f64)
-        });
+        add_warped(&mut mean, &images[j][0], g.size() as f64, &warp(j));
     }
     mean.mean()
+}
+
+/// `mean.add(img, w)` sampled at `warp.apply(r, c)`; a pure translation
+/// (whose `apply` is exactly `(r + m02, c + m12)`) through
+/// [`PulledMean::add_translated`], the same samples found row by row.
+fn add_warped(mean: &mut PulledMean, img: &Plane, w: f64, warp: &GlobalModel) {
+    let m = &warp.matrix;
+    if m[0][0] == 1.0 && m[0][1] == 0.0 && m[1][0] == 0.0 && m[1][1] == 1.0 {
+        mean.add_translated(img, w, m[0][2], m[1][2]);
+    } else {
+        mean.add(img, w, |r, c| warp.apply(r as f64, c as f64));
+    }
 }

@@ -166,6 +166,51 @@ impl PulledMean {
             });
     }
 
+    /// [`PulledMean::add`] with the position `(r + drow, c + dcol)`, the
+    /// same samples (bit for bit: `Plane::sample`'s arithmetic), with the
+    /// row's taps and weight found once per row instead of per pixel.
+    pub fn add_translated(&mut self, img: &Plane, w: f64, drow: f64, dcol: f64) {
+        use rayon::prelude::*;
+        let cols = self.cols.max(1);
+        let (irows, icols) = (img.rows, img.cols);
+        if irows == 0 || icols == 0 {
+            return;
+        }
+        let rmax = (irows - 1) as f64;
+        let cmax = (icols - 1) as f64;
+        self.sum
+            .par_chunks_mut(cols)
+            .zip(self.weight.par_chunks_mut(cols))
+            .enumerate()
+            .for_each(|(r, (srow, wrow))| {
+                let pr = r as f64 + drow;
+                if !(pr >= 0.0 && pr <= rmax) {
+                    return;
+                }
+                let r0 = (pr as usize).min(irows.saturating_sub(2));
+                let r1 = (r0 + 1).min(irows - 1);
+                let fr = (pr - r0 as f64) as f32;
+                let top = &img.data[r0 * icols..(r0 + 1) * icols];
+                let bottom = &img.data[r1 * icols..(r1 + 1) * icols];
+                for (c, (s, wt)) in srow.iter_mut().zip(wrow.iter_mut()).enumerate() {
+                    let pc = c as f64 + dcol;
+                    if !(pc >= 0.0 && pc <= cmax) {
+                        continue;
+                    }
+                    let c0 = (pc as usize).min(icols.saturating_sub(2));
+                    let c1 = (c0 + 1).min(icols - 1);
+                    let fc = (pc - c0 as f64) as f32;
+                    let t = top[c0] + (top[c1] - top[c0]) * fc;
+                    let b = bottom[c0] + (bottom[c1] - bottom[c0]) * fc;
+                    let v = t + (b - t) * fr;
+                    if !v.is_nan() {
+                        *s += f64::from(v) * w;
+                        *wt += w;
+                    }
+                }
+            });
+    }
+
     /// The mean so far.
     pub fn mean(&self) -> Plane {
         let rows = self.sum.len() / self.cols.max(1);
@@ -182,6 +227,36 @@ impl PulledMean {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn translated_pull_gives_the_samples_of_the_general_one() {
+        // a textured 9 x 11 image with a NaN hole, pulled by whole,
+        // fractional, negative and off-image shifts: the row-wise path must
+        // give the general path's sums to the bit
+        let (rows, cols) = (9, 11);
+        let mut img = Plane::filled(rows, cols, 0.0);
+        for (i, x) in img.data.iter_mut().enumerate() {
+            *x = ((i * 7919) % 101) as f32 * 0.37 - 3.0;
+        }
+        img.data[3 * cols + 4] = f32::NAN;
+        for &(dr, dc) in &[
+            (0.0, 0.0),
+            (1.0, -2.0),
+            (0.25, 0.6),
+            (-1.3, 2.75),
+            (7.9, -10.2),
+            (20.0, 0.5),
+        ] {
+            let mut fast = PulledMean::new(rows, cols);
+            let mut general = PulledMean::new(rows, cols);
+            for w in [1.0, 3.0] {
+                fast.add_translated(&img, w, dr, dc);
+                general.add(&img, w, |r, c| (r as f64 + dr, c as f64 + dc));
+            }
+            assert_eq!(fast.sum, general.sum, "shift ({dr}, {dc})");
+            assert_eq!(fast.weight, general.weight, "shift ({dr}, {dc})");
+        }
+    }
 
     #[test]
     fn bilinear_is_exact_on_a_plane_and_nan_outside() {
