@@ -1287,8 +1287,9 @@ struct GlobalFit {
 /// dB, dead-leaves / cameraman / lena): 2 groups (`local_group` 8) -5.8 /
 /// -3.5 / -2.0, 3 groups -2.8 / -2.5 / -1.1, 4 groups -1.4 / -0.7 / -1.2,
 /// 5 groups -3.2 / -2.3 / -1.5; the other cases do not change. Spot checks
-/// at 8 and 32 captures (one seed) put 4 groups within 0.7 dB of the best
-/// of 2, 4 and 8 captures per group.
+/// at 8 and 32 captures (object case, one seed, cameraman and dead-leaves)
+/// put 4 groups within 0.7 dB of the best group size tried (1 to 8
+/// captures per group).
 const LOCAL_GROUP_COUNT: usize = 4;
 
 /// Chooses the local group size and tile side. The group size gives
