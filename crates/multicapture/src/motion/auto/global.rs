@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
 
 use rayon::prelude::*;
 
-use super::plane::Plane;
+use super::plane::{Plane, bilinear_taps};
 
 /// Which global model is fitted per capture.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -279,16 +279,9 @@ impl TemplateLevel {
     /// the level or where any of them is NaN.
     #[inline]
     fn sample(&self, r: f64, c: f64) -> Option<[f32; 3]> {
-        let (rows, cols) = (self.rows, self.cols);
-        if !(r >= 0.0 && r <= (rows - 1) as f64 && c >= 0.0 && c <= (cols - 1) as f64) {
-            return None;
-        }
-        let r0 = (r as usize).min(rows.saturating_sub(2));
-        let c0 = (c as usize).min(cols.saturating_sub(2));
-        let fr = (r - r0 as f64) as f32;
-        let fc = (c - c0 as f64) as f32;
-        let r1 = (r0 + 1).min(rows - 1);
-        let c1 = (c0 + 1).min(cols - 1);
+        let cols = self.cols;
+        let (r0, r1, fr) = bilinear_taps(r, self.rows)?;
+        let (c0, c1, fc) = bilinear_taps(c, cols)?;
         let (v00, v01) = (self.tg[r0 * cols + c0], self.tg[r0 * cols + c1]);
         let (v10, v11) = (self.tg[r1 * cols + c0], self.tg[r1 * cols + c1]);
         let mut out = [0.0f32; 3];

@@ -7,6 +7,23 @@
 //! by any capture) and propagates through sampling, gradients and pyramids, so
 //! callers only have to test `is_nan()` once per use.
 
+/// The bilinear taps of coordinate `x` on an axis of `n` pixels: the two
+/// pixels `(i0, i1)` and the weight `f` of `i1`; `None` outside
+/// `[0, n - 1]`. Every bilinear lookup here ([`Plane::sample`],
+/// [`PulledMean::add_translated`], the registration's template) takes its
+/// taps from this, so they all give the same samples to the bit.
+#[inline]
+pub(crate) fn bilinear_taps(x: f64, n: usize) -> Option<(usize, usize, f32)> {
+    if !(x >= 0.0 && x <= n.saturating_sub(1) as f64) {
+        return None;
+    }
+    // `x >= 0` here, so truncation is the floor (and much cheaper than the
+    // `floor` call it replaces on baseline x86-64)
+    let i0 = (x as usize).min(n.saturating_sub(2));
+    let i1 = (i0 + 1).min(n - 1);
+    Some((i0, i1, (x - i0 as f64) as f32))
+}
+
 /// A `rows x cols` image of `f32`, row-major, NaN where there is no data.
 #[derive(Debug, Clone)]
 pub(crate) struct Plane {
@@ -35,19 +52,11 @@ impl Plane {
     /// where a contributing neighbour is NaN.
     #[inline]
     pub fn sample(&self, r: f64, c: f64) -> f32 {
-        let rmax = (self.rows - 1) as f64;
-        let cmax = (self.cols - 1) as f64;
-        if !(r >= 0.0 && r <= rmax && c >= 0.0 && c <= cmax) {
+        let (Some((r0, r1, fr)), Some((c0, c1, fc))) =
+            (bilinear_taps(r, self.rows), bilinear_taps(c, self.cols))
+        else {
             return f32::NAN;
-        }
-        // `r, c >= 0` here, so truncation is the floor (and much cheaper
-        // than the `floor` call it replaces on baseline x86-64)
-        let r0 = (r as usize).min(self.rows.saturating_sub(2));
-        let c0 = (c as usize).min(self.cols.saturating_sub(2));
-        let fr = (r - r0 as f64) as f32;
-        let fc = (c - c0 as f64) as f32;
-        let r1 = (r0 + 1).min(self.rows - 1);
-        let c1 = (c0 + 1).min(self.cols - 1);
+        };
         let v00 = self.at(r0, c0);
         let v01 = self.at(r0, c1);
         let v10 = self.at(r1, c0);
@@ -167,39 +176,27 @@ impl PulledMean {
     }
 
     /// [`PulledMean::add`] with the position `(r + drow, c + dcol)`, the
-    /// same samples (bit for bit: `Plane::sample`'s arithmetic), with the
-    /// row's taps and weight found once per row instead of per pixel.
+    /// same samples (bit for bit: the taps of [`bilinear_taps`] and
+    /// `Plane::sample`'s arithmetic), with the row's taps and weight found
+    /// once per row instead of per pixel.
     pub fn add_translated(&mut self, img: &Plane, w: f64, drow: f64, dcol: f64) {
         use rayon::prelude::*;
         let cols = self.cols.max(1);
         let (irows, icols) = (img.rows, img.cols);
-        if irows == 0 || icols == 0 {
-            return;
-        }
-        let rmax = (irows - 1) as f64;
-        let cmax = (icols - 1) as f64;
         self.sum
             .par_chunks_mut(cols)
             .zip(self.weight.par_chunks_mut(cols))
             .enumerate()
             .for_each(|(r, (srow, wrow))| {
-                let pr = r as f64 + drow;
-                if !(pr >= 0.0 && pr <= rmax) {
+                let Some((r0, r1, fr)) = bilinear_taps(r as f64 + drow, irows) else {
                     return;
-                }
-                let r0 = (pr as usize).min(irows.saturating_sub(2));
-                let r1 = (r0 + 1).min(irows - 1);
-                let fr = (pr - r0 as f64) as f32;
+                };
                 let top = &img.data[r0 * icols..(r0 + 1) * icols];
                 let bottom = &img.data[r1 * icols..(r1 + 1) * icols];
                 for (c, (s, wt)) in srow.iter_mut().zip(wrow.iter_mut()).enumerate() {
-                    let pc = c as f64 + dcol;
-                    if !(pc >= 0.0 && pc <= cmax) {
+                    let Some((c0, c1, fc)) = bilinear_taps(c as f64 + dcol, icols) else {
                         continue;
-                    }
-                    let c0 = (pc as usize).min(icols.saturating_sub(2));
-                    let c1 = (c0 + 1).min(icols - 1);
-                    let fc = (pc - c0 as f64) as f32;
+                    };
                     let t = top[c0] + (top[c1] - top[c0]) * fc;
                     let b = bottom[c0] + (bottom[c1] - bottom[c0]) * fc;
                     let v = t + (b - t) * fr;
