@@ -332,6 +332,32 @@ impl NoiseModel {
     pub fn variance(&self, t: f32, level: usize) -> f64 {
         (self.alpha * f64::from(t.max(0.0)) + self.beta) / f64::from(1u32 << (2 * level))
     }
+
+    /// The model of a sum of independent images: the coefficients add.
+    pub fn sum_of(models: &[NoiseModel]) -> NoiseModel {
+        NoiseModel {
+            alpha: models.iter().map(|m| m.alpha).sum(),
+            beta: models.iter().map(|m| m.beta).sum(),
+        }
+    }
+
+    /// The model of the difference (or sum) of this image and an
+    /// independent one with model `other`.
+    pub fn plus(self, other: NoiseModel) -> NoiseModel {
+        NoiseModel {
+            alpha: self.alpha + other.alpha,
+            beta: self.beta + other.beta,
+        }
+    }
+
+    /// The coefficients divided by `d` (an image scaled by `1 / sqrt(d)`,
+    /// e.g. a sum of `k` images divided by `k` takes `d = k^2`).
+    pub fn divided_by(self, d: f64) -> NoiseModel {
+        NoiseModel {
+            alpha: self.alpha / d,
+            beta: self.beta / d,
+        }
+    }
 }
 
 /// The Huber weight `psi(z)/z` for a residual of `z` standard deviations.

@@ -355,10 +355,7 @@ fn track_tiles(
         let (ref_gr, ref_gc) = reference.gradient();
         // the mean of `j` group means: variances add with weight 1 / j^2
         let jf = j as f64;
-        let ref_noise = NoiseModel {
-            alpha: noise[..j].iter().map(|m| m.alpha).sum::<f64>() / (jf * jf),
-            beta: noise[..j].iter().map(|m| m.beta).sum::<f64>() / (jf * jf),
-        };
+        let ref_noise = NoiseModel::sum_of(&noise[..j]).divided_by(jf * jf);
         let ctx = Ctx::new(
             (comp, vscale, noise),
             (&reference, &ref_gr, &ref_gc),
@@ -883,10 +880,7 @@ pub(crate) fn estimate(
     let determined: Vec<bool> = {
         let (gr, gc) = reference.gradient();
         let jf = groups as f64;
-        let group_noise = NoiseModel {
-            alpha: noise.iter().map(|m| m.alpha).sum::<f64>() / jf,
-            beta: noise.iter().map(|m| m.beta).sum::<f64>() / jf,
-        };
+        let group_noise = NoiseModel::sum_of(noise).divided_by(jf);
         rects
             .iter()
             .map(|r| {
@@ -905,10 +899,7 @@ pub(crate) fn estimate(
     let loo_noise = {
         let jf = groups as f64;
         let m = (jf - 1.0).max(1.0);
-        NoiseModel {
-            alpha: noise.iter().map(|x| x.alpha).sum::<f64>() / jf / m,
-            beta: noise.iter().map(|x| x.beta).sum::<f64>() / jf / m,
-        }
+        NoiseModel::sum_of(noise).divided_by(jf).divided_by(m)
     };
     // After pass 0: per group, the leave-one-out mean of the other groups
     // pulled back along the field, and its gradients.

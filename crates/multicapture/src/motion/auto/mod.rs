@@ -510,10 +510,7 @@ pub fn estimate_motion(
             fits = (0..groups.len())
                 .into_par_iter()
                 .map(|j| {
-                    let nm = NoiseModel {
-                        alpha: noise[j].alpha + tnoise.alpha,
-                        beta: noise[j].beta + tnoise.beta,
-                    };
+                    let nm = noise[j].plus(tnoise);
                     global::register(&tpyr, &images[j], nm, &warps[j], &settings)
                 })
                 .collect();
@@ -995,10 +992,7 @@ fn track_groups(
             alpha: 1.0 / c,
             beta: read / (c * c),
         };
-        let nm = NoiseModel {
-            alpha: noise[j].alpha + tnoise.alpha,
-            beta: noise[j].beta + tnoise.beta,
-        };
+        let nm = noise[j].plus(tnoise);
         let init = match j {
             0 | 1 => GlobalModel::identity(),
             _ => GlobalModel::lerp(&fits[j - 2].warp, &fits[j - 1].warp, 2.0),
@@ -1239,10 +1233,7 @@ fn rich_model_may_help(
         .map(|j| {
             let g = &translation.groups[j];
             let m = data.group_noise(g);
-            let nm = NoiseModel {
-                alpha: m.alpha + tnoise.alpha,
-                beta: m.beta + tnoise.beta,
-            };
+            let nm = m.plus(tnoise);
             let img = std::slice::from_ref(&translation.means[j]);
             global::register(&tpyr, img, nm, &translation.warps[j], &settings)
         })
