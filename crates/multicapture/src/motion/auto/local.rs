@@ -873,41 +873,35 @@ pub(crate) fn estimate(
     let threshold = dof + s.significance_sigma * (2.0 * dof).sqrt();
 
     let rects: Vec<Rect> = (0..trows * tcols).map(rect_of).collect();
+    // the pass-0 reference's gradients (it does not change from pass to pass)
+    let (ref_gr, ref_gc) = reference.gradient();
+    // the mean of the group models (one group's noise, on average)
+    let group_noise = NoiseModel::sum_of(noise).divided_by(groups as f64);
     // Tiles whose content cannot fix a vector (flat, or one straight
     // edge) are never accepted: a search over such a tile finds whichever
     // shift the noise favours, and the likelihood-ratio test, whose
     // chi-square assumes a determined vector, passes it.
-    let determined: Vec<bool> = {
-        let (gr, gc) = reference.gradient();
-        let jf = groups as f64;
-        let group_noise = NoiseModel::sum_of(noise).divided_by(jf);
-        rects
-            .iter()
-            .map(|r| {
-                super::translation_crb(
-                    &reference,
-                    &gr,
-                    &gc,
-                    (r.r0, r.r1, r.c0, r.c1),
-                    |t| group_noise.variance(t, 0) + ref_noise.variance(t, 0),
-                    |t| ref_noise.variance(t, 0),
-                ) <= MAX_TILE_CRB_PX
-            })
-            .collect()
-    };
+    let determined: Vec<bool> = rects
+        .iter()
+        .map(|r| {
+            super::translation_crb(
+                &reference,
+                &ref_gr,
+                &ref_gc,
+                (r.r0, r.r1, r.c0, r.c1),
+                |t| group_noise.variance(t, 0) + ref_noise.variance(t, 0),
+                |t| ref_noise.variance(t, 0),
+            ) <= MAX_TILE_CRB_PX
+        })
+        .collect();
     // the mean of `J - 1` groups
-    let loo_noise = {
-        let jf = groups as f64;
-        let m = (jf - 1.0).max(1.0);
-        NoiseModel::sum_of(noise).divided_by(jf).divided_by(m)
-    };
+    let loo_noise = group_noise.divided_by((groups as f64 - 1.0).max(1.0));
     // After pass 0: per group, the leave-one-out mean of the other groups
     // pulled back along the field, and its gradients.
     let mut loo: Option<LeaveOneOut> = None;
     let mut traj: Vec<Vec<[f64; 2]>> = vec![vec![[0.0, 0.0]; groups]; trows * tcols];
     let mut field = zero_field();
     for pass in 0..s.passes.max(1) {
-        let (ref_gr, ref_gc) = reference.gradient();
         let ctx = Ctx {
             ref_noise: if loo.is_some() { loo_noise } else { ref_noise },
             reference_of: loo.as_ref().map(|l| l.0.as_slice()),
