@@ -168,7 +168,22 @@ pub(crate) struct Affine {
     pub b: [f64; 2],
 }
 
+/// The four corners of a level in units of its half sides (centred
+/// coordinates): where a registration measures the size of a step.
+const CORNERS: [(f64, f64); 4] = [(-1.0, -1.0), (-1.0, 1.0), (1.0, -1.0), (1.0, 1.0)];
+
 impl Affine {
+    /// Every coefficient times `f` (a Gauss-Newton step shortened).
+    fn scaled(self, f: f64) -> Affine {
+        Affine {
+            a: [
+                [self.a[0][0] * f, self.a[0][1] * f],
+                [self.a[1][0] * f, self.a[1][1] * f],
+            ],
+            b: [self.b[0] * f, self.b[1] * f],
+        }
+    }
+
     /// From an absolute-coordinate model, centred on `centre`.
     pub fn from_model(m: &GlobalModel, centre: (f64, f64)) -> Affine {
         let a = [
@@ -403,8 +418,9 @@ pub(crate) struct RegSettings {
     /// start that is already within a pixel).
     pub coarsest: usize,
     /// Every `k`-th pixel of each row of the finest level is used, and every
-    /// `max(1, k / 4^l)`-th of level `l`, from a phase that is scrambled from
-    /// row to row ([`lattice_phase`]); 1 uses all.
+    /// `max(1, k / 4^l)`-th of level `l` up to [`COARSE_LEVEL_SAMPLES`]
+    /// pixels ([`level_stride`]), from a phase that is scrambled from row to
+    /// row ([`lattice_phase`]); 1 uses all.
     pub pixel_stride: usize,
 }
 
@@ -460,6 +476,8 @@ pub(crate) fn register(
         } else {
             s.max_iterations
         };
+        // the previous step's motion of the four corners (pixels of the level)
+        let mut previous: Option<[(f64, f64); 4]> = None;
         for _ in 0..iterations {
             let Some((mut step, h, step_z2)) = gauss_newton_step(tl, im, level, noise, &v, s)
             else {
@@ -467,27 +485,43 @@ pub(crate) fn register(
             };
             // At most one pixel (of this level) per step: a weakly textured
             // image must not throw the warp far on a noise-driven step.
-            let stride = [(-1.0, -1.0), (-1.0, 1.0), (1.0, -1.0), (1.0, 1.0)]
+            let stride = CORNERS
                 .iter()
                 .map(|&(sr, sc)| {
-                    let (r, c) = (sr * half.0, sc * half.1);
-                    let (dr, dc) = step.apply(r, c);
+                    let (dr, dc) = step.apply(sr * half.0, sc * half.1);
                     dr.hypot(dc)
                 })
                 .fold(0.0, f64::max);
             if stride > 1.0 {
-                let f = 1.0 / stride;
-                step = Affine {
-                    a: [
-                        [step.a[0][0] * f, step.a[0][1] * f],
-                        [step.a[1][0] * f, step.a[1][1] * f],
-                    ],
-                    b: [step.b[0] * f, step.b[1] * f],
-                };
+                step = step.scaled(1.0 / stride);
             }
             if level == 0 {
                 info = h;
             }
+            // A step that turns back on the previous one (more than 120
+            // degrees between their corner motions, of similar size) is the
+            // two-cycle Gauss-Newton falls into at a kink of the bilinear
+            // loss, where the optimum usually sits (the template's own
+            // pixel lattice): the optimum lies between the two iterates, so
+            // take half the step and stop. Left alone, the iterations dither
+            // between the two to the iteration limit (measured on the motion
+            // benchmark's 256x256x16 stack: the first pass's fits took 2.0 M
+            // samples, 0.96 M with this stop, the same result to 0.01 dB).
+            let corners = CORNERS.map(|(sr, sc)| step.apply(sr * half.0, sc * half.1));
+            let reverses = previous.is_some_and(|p| {
+                let (dot, a2, b2) = p.iter().zip(&corners).fold((0.0, 0.0, 0.0), |acc, (p, q)| {
+                    (
+                        acc.0 + p.0 * q.0 + p.1 * q.1,
+                        acc.1 + p.0 * p.0 + p.1 * p.1,
+                        acc.2 + q.0 * q.0 + q.1 * q.1,
+                    )
+                });
+                dot < -0.5 * (a2 * b2).sqrt() && b2 <= 4.0 * a2 && a2 <= 4.0 * b2
+            });
+            if reverses {
+                step = step.scaled(0.5);
+            }
+            previous = Some(corners);
             let mut next = Affine {
                 a: [
                     [v.a[0][0] + step.a[0][0], v.a[0][1] + step.a[0][1]],
@@ -499,7 +533,7 @@ pub(crate) fn register(
                 next = next.project_rotation();
             }
             // Size of the step: the largest corner motion it causes.
-            let moved = [(-1.0, -1.0), (-1.0, 1.0), (1.0, -1.0), (1.0, 1.0)]
+            let moved = CORNERS
                 .iter()
                 .map(|&(sr, sc)| {
                     let (r, c) = (sr * half.0, sc * half.1);
@@ -509,7 +543,7 @@ pub(crate) fn register(
                 })
                 .fold(0.0, f64::max);
             v = next;
-            if moved < s.tolerance_px || step_z2 < CONVERGED_STEP_Z2 {
+            if reverses || moved < s.tolerance_px || step_z2 < CONVERGED_STEP_Z2 {
                 break;
             }
         }
@@ -559,6 +593,32 @@ pub(crate) fn lattice_phase(r: usize, stride: usize) -> usize {
     ((h >> 32) % stride as u64) as usize
 }
 
+/// The most lattice pixels a level coarser than the finest uses.
+///
+/// A coarse level only has to bring the warp into the basin of the next
+/// finer level, a fraction of its own pixel, while its pixels, each the mean
+/// of `4^l` fine ones with `4^l` times less noise, carry about as much
+/// information on a translation (in fine pixels) as the whole finest level
+/// for smooth content: 2048 of them fix the warp to a few hundredths of a
+/// fine pixel where the finest lattice meets the precision target, far
+/// inside that basin. (With the finest stride `k` alone, every level got as
+/// many pixels as the finest, `N / k`; on a 256x256 image the first coarse
+/// level then took more samples than the finest: a third of all
+/// registration samples.)
+const COARSE_LEVEL_SAMPLES: usize = 2048;
+
+/// The lattice stride at pyramid `level` of `pixels` pixels for a finest
+/// stride `finest` ([`RegSettings::pixel_stride`]): `finest / 4^l`, the
+/// same pixel count as the finest level, capped at
+/// [`COARSE_LEVEL_SAMPLES`] on coarser levels.
+fn level_stride(finest: usize, level: usize, pixels: usize) -> usize {
+    if level == 0 {
+        return finest.max(1);
+    }
+    let same_count = finest >> (2 * level).min(63);
+    same_count.max(pixels / COARSE_LEVEL_SAMPLES).max(1)
+}
+
 /// Rows per block of the Gauss-Newton sums: blocks are summed in parallel
 /// and then in block order, so the result does not depend on the thread
 /// count.
@@ -580,7 +640,7 @@ fn gauss_newton_step(
     const M: usize = 6;
     let (cr, cc) = tl.centre;
     let m = s.kind.parameters();
-    let stride = (s.pixel_stride >> (2 * level).min(63)).max(1);
+    let stride = level_stride(s.pixel_stride, level, im.rows * im.cols);
     let block = |b: usize| -> ([[f64; M]; M], [f64; M]) {
         let mut h = [[0.0f64; M]; M];
         let mut g = [0.0f64; M];
@@ -735,5 +795,75 @@ mod tests {
         // positive angle turns +col toward +row
         let (dr, _) = r.displacement(c.0, c.1 + 10.0);
         assert!(dr > 0.0);
+    }
+
+    #[test]
+    fn coarse_levels_take_at_most_their_sample_cap() {
+        // the finest level keeps its stride; coarser ones keep the finest
+        // pixel count until the cap
+        assert_eq!(level_stride(10, 0, 256 * 256), 10);
+        assert_eq!(level_stride(10, 1, 128 * 128), 8);
+        assert_eq!(level_stride(10, 3, 32 * 32), 1);
+        assert_eq!(level_stride(64, 1, 40 * 40), 16);
+        assert_eq!(level_stride(1, 2, 16 * 16), 1);
+        for (finest, level, pixels) in [(10, 1, 128 * 128), (3, 2, 300 * 300), (1, 1, 4096)] {
+            let k = level_stride(finest, level, pixels);
+            assert!(
+                pixels / k <= 2 * COARSE_LEVEL_SAMPLES,
+                "{finest} {level} {pixels}"
+            );
+        }
+    }
+
+    /// A smooth periodic scene `s(r, c)` sampled on a `n x n` grid at
+    /// `(r - dr, c - dc)`: the scene moved by `(dr, dc)`.
+    fn shifted_scene(n: usize, dr: f64, dc: f64) -> Plane {
+        let mut p = Plane::filled(n, n, 0.0);
+        for r in 0..n {
+            for c in 0..n {
+                let (y, x) = (r as f64 - dr, c as f64 - dc);
+                let v = 100.0
+                    + 40.0 * (0.21 * y).sin() * (0.17 * x).cos()
+                    + 25.0 * (0.09 * y + 0.13 * x).sin();
+                p.data[r * n + c] = v as f32;
+            }
+        }
+        p
+    }
+
+    #[test]
+    fn registration_recovers_whole_and_fractional_shifts() {
+        // Noise-free shifts, coarse to fine from the identity, with the
+        // sparse coarse levels and the reversal stop: whole-pixel shifts put
+        // the optimum on a kink of the bilinear loss, fractional ones
+        // between kinks. (Noise-free cycles are tiny, so this guards the
+        // stop against firing early, not the choice of the midpoint.)
+        let n = 96;
+        let template = template_pyramid(shifted_scene(n, 0.0, 0.0), 3);
+        let settings = RegSettings {
+            kind: GlobalModelKind::Translation,
+            huber_k: 2.5,
+            max_iterations: 20,
+            tolerance_px: 2e-3,
+            coarsest: 2,
+            pixel_stride: 1,
+        };
+        let noise = NoiseModel {
+            alpha: 0.0,
+            beta: 1.0,
+        };
+        for (dr, dc) in [(1.0, -2.0), (0.0, 3.0), (0.3, -0.7), (2.5, 1.25)] {
+            let image = shifted_scene(n, dr, dc).pyramid(3);
+            let fit = register(
+                &template,
+                &image,
+                noise,
+                &GlobalModel::identity(),
+                &settings,
+            );
+            let (fr, fc) = fit.warp.displacement(40.0, 50.0);
+            let err = (fr - dr).hypot(fc - dc);
+            assert!(err < 0.02, "shift ({dr}, {dc}): fitted ({fr:.4}, {fc:.4})");
+        }
     }
 }

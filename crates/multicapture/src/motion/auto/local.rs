@@ -269,13 +269,21 @@ impl Ctx<'_> {
         let centre = [pred[0].round(), pred[1].round()];
         let rad = radius as isize;
         let mut best = (f64::INFINITY, pred);
-        for dr in -rad..=rad {
-            for dc in -rad..=rad {
-                let v = [centre[0] + dr as f64, centre[1] + dc as f64];
-                let cost = self.loss_below(j, rect, v, best.0 - pen(v)) + pen(v);
-                // ties go to the vector nearest the prediction
-                if cost < best.0 || (cost == best.0 && pen(v) < pen(best.1)) {
-                    best = (cost, v);
+        // Ring by ring outwards from the prediction: the best cost so far is
+        // then low early, and `loss_below` abandons most far candidates
+        // after a few rows (the order changes no result: the minimum cost
+        // wins, ties to the vector nearest the prediction).
+        for ring in 0..=rad {
+            for dr in -ring..=ring {
+                let edge_row = dr.abs() == ring;
+                let step = if edge_row { 1 } else { (2 * ring).max(1) };
+                for dc in (-ring..=ring).step_by(step as usize) {
+                    let v = [centre[0] + dr as f64, centre[1] + dc as f64];
+                    let cost = self.loss_below(j, rect, v, best.0 - pen(v)) + pen(v);
+                    // ties go to the vector nearest the prediction
+                    if cost < best.0 || (cost == best.0 && pen(v) < pen(best.1)) {
+                        best = (cost, v);
+                    }
                 }
             }
         }
