@@ -45,7 +45,7 @@
 use rayon::prelude::*;
 
 use super::global::{NoiseModel, huber_loss, huber_weight};
-use super::plane::{Plane, PulledMean};
+use super::plane::{Plane, PulledMean, Taps};
 
 /// Settings of the local stage.
 #[derive(Debug, Clone)]
@@ -90,9 +90,15 @@ struct Ctx<'a> {
 /// the variance of independent pixel noise.
 #[inline]
 pub(crate) fn bilinear_variance_factor(fr: f64, fc: f64) -> f64 {
-    let fr = fraction(fr);
-    let fc = fraction(fc);
-    ((1.0 - fr).powi(2) + fr * fr) * ((1.0 - fc).powi(2) + fc * fc)
+    bilinear_axis_factor(fr) * bilinear_axis_factor(fc)
+}
+
+/// One axis's part of [`bilinear_variance_factor`]: `(1 - f)^2 + f^2` for
+/// the fraction `f` of the coordinate `x`.
+#[inline]
+pub(crate) fn bilinear_axis_factor(x: f64) -> f64 {
+    let f = fraction(x);
+    (1.0 - f).powi(2) + f * f
 }
 
 /// `x` rounded to the nearest integer (ties away from zero), saturating;
@@ -292,6 +298,11 @@ impl Ctx<'_> {
         }
         // Penalised Gauss-Newton refinement: R(y - v - d) ~ R(y - v) - grad R . d.
         let mut v = best.1;
+        let reference = self.reference_for(j);
+        let (grp, gcp) = self.grads_for(j);
+        let (comp, vscale) = (&self.comp[j], &self.vscale[j]);
+        let (noise, ref_noise) = (self.noise[j], self.ref_noise);
+        let (rows, cols) = (reference.rows, reference.cols);
         for _ in 0..6 {
             let f = bilinear_variance_factor(v[0], v[1]);
             let mut h = [[lambda, 0.0], [0.0, lambda]];
@@ -299,18 +310,21 @@ impl Ctx<'_> {
             let win = self.group_window(rect, v);
             for r in win.r0..win.r1 {
                 for c in win.c0..win.c1 {
-                    let (sr, sc) = (r as f64 - v[0], c as f64 - v[1]);
-                    let (grp, gcp) = self.grads_for(j);
-                    let (gr, gc) = (grp.sample(sr, sc), gcp.sample(sr, sc));
-                    if gr.is_nan() || gc.is_nan() {
-                        continue;
-                    }
-                    let Some((z, var)) = self.z(j, r, c, v, f) else {
+                    // the reference and its gradients from one set of taps
+                    let Some(taps) = Taps::at(r as f64 - v[0], c as f64 - v[1], rows, cols) else {
                         continue;
                     };
-                    let w = huber_weight(z, self.huber_k) / var;
+                    let (gr, gc) = (grp.sample_at(&taps), gcp.sample_at(&taps));
+                    let x = comp.at(r, c);
+                    let t = reference.sample_at(&taps);
+                    if gr.is_nan() || gc.is_nan() || x.is_nan() || t.is_nan() {
+                        continue;
+                    }
+                    let var = f64::from(vscale.at(r, c)) * noise.variance(t, 0)
+                        + f * ref_noise.variance(t, 0);
+                    let e = f64::from(x - t);
+                    let w = huber_weight(e / var.sqrt(), self.huber_k) / var;
                     let (gr, gc) = (f64::from(gr), f64::from(gc));
-                    let e = z * var.sqrt();
                     h[0][0] += w * gr * gr;
                     h[0][1] += w * gr * gc;
                     h[1][1] += w * gc * gc;

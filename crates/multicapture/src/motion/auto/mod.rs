@@ -89,7 +89,7 @@ use crate::error::{Error, Result};
 use crate::progress::Progress;
 use crate::stack::{CaptureStack, ReadMode};
 use global::{NoiseModel, RegSettings, template_pyramid};
-use plane::{Plane, PulledMean};
+use plane::{Plane, PulledMean, Taps, bilinear_taps};
 
 /// Settings of [`estimate_motion`]. `None` fields are chosen from the data's SNR.
 #[derive(Debug, Clone, PartialEq)]
@@ -1388,26 +1388,88 @@ fn compensated_group_mean(
     let captures = g.a + 1..=g.b;
     let mut out = Plane::filled(rows, cols, f32::NAN);
     let mut scale = Plane::filled(rows, cols, 1.0);
-    out.data
-        .par_chunks_mut(cols)
-        .zip(scale.data.par_chunks_mut(cols))
-        .enumerate()
-        .for_each(|(r, (row, srow))| {
-            for (c, (o, s)) in row.iter_mut().zip(srow.iter_mut()).enumerate() {
-                let mut sum = 0.0f64;
-                let mut factor = 0.0f64;
-                for k in captures.clone() {
-                    let (wr, wc) = global[k - 1].apply(r as f64, c as f64);
-                    let hi = data.q[k].sample(wr, wc);
-                    let lo = data.q[k - 1].sample(wr, wc);
-                    sum += f64::from(hi) - f64::from(lo);
-                    factor += local::bilinear_variance_factor(wr, wc);
+    // Where every capture's warp is a translation (`apply` is exactly
+    // `(r + m02, c + m12)`), a capture's column taps are the same on every
+    // row and its row taps on every column: found once, the same samples
+    // and factors to the bit as the per-pixel path.
+    let translations: Option<Vec<(f64, f64)>> = captures
+        .clone()
+        .map(|k| {
+            let m = &global[k - 1].matrix;
+            (m[0][0] == 1.0 && m[0][1] == 0.0 && m[1][0] == 0.0 && m[1][1] == 1.0)
+                .then_some((m[0][2], m[1][2]))
+        })
+        .collect();
+    if let Some(shifts) = translations {
+        // per capture of the group, per column: the taps and the factor's
+        // column part
+        let col_taps: Vec<Vec<Option<(usize, usize, f32)>>> = shifts
+            .iter()
+            .map(|&(_, dc)| {
+                (0..cols)
+                    .map(|c| bilinear_taps(c as f64 + dc, cols))
+                    .collect()
+            })
+            .collect();
+        let col_factor: Vec<Vec<f64>> = shifts
+            .iter()
+            .map(|&(_, dc)| {
+                (0..cols)
+                    .map(|c| local::bilinear_axis_factor(c as f64 + dc))
+                    .collect()
+            })
+            .collect();
+        out.data
+            .par_chunks_mut(cols)
+            .zip(scale.data.par_chunks_mut(cols))
+            .enumerate()
+            .for_each_init(Vec::new, |row_taps, (r, (row, srow))| {
+                row_taps.clear();
+                row_taps.extend(shifts.iter().map(|&(dr, _)| {
+                    let x = r as f64 + dr;
+                    (bilinear_taps(x, rows), local::bilinear_axis_factor(x))
+                }));
+                for (c, (o, s)) in row.iter_mut().zip(srow.iter_mut()).enumerate() {
+                    let mut sum = 0.0f64;
+                    let mut factor = 0.0f64;
+                    for (i, k) in captures.clone().enumerate() {
+                        let (rt, rf) = row_taps[i];
+                        let (hi, lo) = match (rt, col_taps[i][c]) {
+                            (Some(rt), Some(ct)) => {
+                                let taps = Taps::from_axes(rt, ct);
+                                (data.q[k].sample_at(&taps), data.q[k - 1].sample_at(&taps))
+                            }
+                            _ => (f32::NAN, f32::NAN),
+                        };
+                        sum += f64::from(hi) - f64::from(lo);
+                        factor += rf * col_factor[i][c];
+                    }
+                    *o = (sum / size) as f32;
+                    *s = (factor / size) as f32;
                 }
-                // NaN (off the sensor or saturated) propagates through `sum`
-                *o = (sum / size) as f32;
-                *s = (factor / size) as f32;
-            }
-        });
+            });
+    } else {
+        out.data
+            .par_chunks_mut(cols)
+            .zip(scale.data.par_chunks_mut(cols))
+            .enumerate()
+            .for_each(|(r, (row, srow))| {
+                for (c, (o, s)) in row.iter_mut().zip(srow.iter_mut()).enumerate() {
+                    let mut sum = 0.0f64;
+                    let mut factor = 0.0f64;
+                    for k in captures.clone() {
+                        let (wr, wc) = global[k - 1].apply(r as f64, c as f64);
+                        let hi = data.q[k].sample(wr, wc);
+                        let lo = data.q[k - 1].sample(wr, wc);
+                        sum += f64::from(hi) - f64::from(lo);
+                        factor += local::bilinear_variance_factor(wr, wc);
+                    }
+                    // NaN (off the sensor or saturated) propagates through `sum`
+                    *o = (sum / size) as f32;
+                    *s = (factor / size) as f32;
+                }
+            });
+    }
     let changes: f64 = (g.a + 1..g.b)
         .map(|k| {
             let d = warp_distance(&global[k - 1], &global[k], rows, cols);

@@ -24,6 +24,43 @@ pub(crate) fn bilinear_taps(x: f64, n: usize) -> Option<(usize, usize, f32)> {
     Some((i0, i1, (x - i0 as f64) as f32))
 }
 
+/// The four pixels and two weights of a bilinear lookup at one position of
+/// a `rows x cols` plane ([`bilinear_taps`] on each axis).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Taps {
+    r0: usize,
+    r1: usize,
+    fr: f32,
+    c0: usize,
+    c1: usize,
+    fc: f32,
+}
+
+impl Taps {
+    /// From the taps of each axis ([`bilinear_taps`] of the row, then of
+    /// the column).
+    #[inline]
+    pub fn from_axes(row: (usize, usize, f32), col: (usize, usize, f32)) -> Taps {
+        Taps {
+            r0: row.0,
+            r1: row.1,
+            fr: row.2,
+            c0: col.0,
+            c1: col.1,
+            fc: col.2,
+        }
+    }
+
+    /// The taps at `(r, c)`; `None` outside `[0, rows-1] x [0, cols-1]`.
+    #[inline]
+    pub fn at(r: f64, c: f64, rows: usize, cols: usize) -> Option<Taps> {
+        Some(Taps::from_axes(
+            bilinear_taps(r, rows)?,
+            bilinear_taps(c, cols)?,
+        ))
+    }
+}
+
 /// A `rows x cols` image of `f32`, row-major, NaN where there is no data.
 #[derive(Debug, Clone)]
 pub(crate) struct Plane {
@@ -52,18 +89,23 @@ impl Plane {
     /// where a contributing neighbour is NaN.
     #[inline]
     pub fn sample(&self, r: f64, c: f64) -> f32 {
-        let (Some((r0, r1, fr)), Some((c0, c1, fc))) =
-            (bilinear_taps(r, self.rows), bilinear_taps(c, self.cols))
-        else {
-            return f32::NAN;
-        };
-        let v00 = self.at(r0, c0);
-        let v01 = self.at(r0, c1);
-        let v10 = self.at(r1, c0);
-        let v11 = self.at(r1, c1);
-        let top = v00 + (v01 - v00) * fc;
-        let bottom = v10 + (v11 - v10) * fc;
-        top + (bottom - top) * fr
+        match Taps::at(r, c, self.rows, self.cols) {
+            Some(taps) => self.sample_at(&taps),
+            None => f32::NAN,
+        }
+    }
+
+    /// The bilinear sample at `taps` (found once for several planes of this
+    /// size: the same value as [`Plane::sample`] at their position).
+    #[inline]
+    pub fn sample_at(&self, taps: &Taps) -> f32 {
+        let v00 = self.at(taps.r0, taps.c0);
+        let v01 = self.at(taps.r0, taps.c1);
+        let v10 = self.at(taps.r1, taps.c0);
+        let v11 = self.at(taps.r1, taps.c1);
+        let top = v00 + (v01 - v00) * taps.fc;
+        let bottom = v10 + (v11 - v10) * taps.fc;
+        top + (bottom - top) * taps.fr
     }
 
     /// Central-difference gradients `(d/drow, d/dcol)`, one-sided at the border;
@@ -177,12 +219,16 @@ impl PulledMean {
 
     /// [`PulledMean::add`] with the position `(r + drow, c + dcol)`, the
     /// same samples (bit for bit: the taps of [`bilinear_taps`] and
-    /// `Plane::sample`'s arithmetic), with the row's taps and weight found
-    /// once per row instead of per pixel.
+    /// `Plane::sample`'s arithmetic), with the row taps found once per row
+    /// and the column taps once per call instead of per pixel.
     pub fn add_translated(&mut self, img: &Plane, w: f64, drow: f64, dcol: f64) {
         use rayon::prelude::*;
         let cols = self.cols.max(1);
         let (irows, icols) = (img.rows, img.cols);
+        // the column taps are the same on every row
+        let col_taps: Vec<Option<(usize, usize, f32)>> = (0..cols)
+            .map(|c| bilinear_taps(c as f64 + dcol, icols))
+            .collect();
         self.sum
             .par_chunks_mut(cols)
             .zip(self.weight.par_chunks_mut(cols))
@@ -193,8 +239,8 @@ impl PulledMean {
                 };
                 let top = &img.data[r0 * icols..(r0 + 1) * icols];
                 let bottom = &img.data[r1 * icols..(r1 + 1) * icols];
-                for (c, (s, wt)) in srow.iter_mut().zip(wrow.iter_mut()).enumerate() {
-                    let Some((c0, c1, fc)) = bilinear_taps(c as f64 + dcol, icols) else {
+                for ((s, wt), taps) in srow.iter_mut().zip(wrow.iter_mut()).zip(&col_taps) {
+                    let Some((c0, c1, fc)) = *taps else {
                         continue;
                     };
                     let t = top[c0] + (top[c1] - top[c0]) * fc;

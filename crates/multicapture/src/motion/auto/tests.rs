@@ -745,3 +745,58 @@ fn paper_checker_whole_pixel_steps() {
     eprintln!("| paper checker, linear 4,4 | {e:.4} | {z:.3} |");
     assert!(e < 0.05 && e < z / 20.0, "EPE {e} (zero field {z})");
 }
+
+#[test]
+fn translated_group_means_are_the_per_pixel_samples() {
+    // The row/column-tap path of `compensated_group_mean` (all warps
+    // translations) must give the per-pixel bilinear samples and variance
+    // factors to the bit, off-sensor samples (NaN) included.
+    let (n, rows, cols) = (5, 9, 12);
+    let mut data = Array3::<f32>::zeros((n + 1, rows, cols));
+    for (i, x) in data.iter_mut().enumerate() {
+        *x = ((i * 7919) % 997) as f32 * 0.73;
+    }
+    let stack = CaptureStack::new(
+        data,
+        StackMeta::electrons(ReadMode::Nondestructive, 0.01, 60.0),
+    )
+    .unwrap();
+    let prepared = Prepared::new(&stack);
+    let shifts = [
+        (0.0, 0.0),
+        (0.25, -0.6),
+        (-1.0, 2.0),
+        (3.7, -6.5),
+        (0.5, 0.5),
+    ];
+    let global: Vec<GlobalModel> = shifts
+        .iter()
+        .map(|&(dr, dc)| GlobalModel::translation(dr, dc))
+        .collect();
+    let group = Group { a: 1, b: 5 };
+    let (mean, factor, _) = compensated_group_mean(&prepared, &group, &global);
+    let mut checked = 0;
+    for r in 0..rows {
+        for c in 0..cols {
+            let (mut sum, mut f) = (0.0f64, 0.0f64);
+            for k in group.a + 1..=group.b {
+                let (wr, wc) = global[k - 1].apply(r as f64, c as f64);
+                let hi = prepared.q[k].sample(wr, wc);
+                let lo = prepared.q[k - 1].sample(wr, wc);
+                sum += f64::from(hi) - f64::from(lo);
+                f += local::bilinear_variance_factor(wr, wc);
+            }
+            let size = group.size() as f64;
+            let (want, want_f) = ((sum / size) as f32, (f / size) as f32);
+            let got = mean.at(r, c);
+            assert!(
+                got.to_bits() == want.to_bits() || (got.is_nan() && want.is_nan()),
+                "({r}, {c}): {got} vs {want}"
+            );
+            assert_eq!(factor.at(r, c).to_bits(), want_f.to_bits(), "({r}, {c})");
+            checked += usize::from(!want.is_nan());
+        }
+    }
+    // some pixels have data, some (off the sensor at the 6.5 px shift) none
+    assert!(checked > 0 && checked < rows * cols, "checked {checked}");
+}
