@@ -417,6 +417,9 @@ pub(crate) struct RegSettings {
     /// The coarsest pyramid level used (0 = full resolution only, for a
     /// start that is already within a pixel).
     pub coarsest: usize,
+    /// The finest pyramid level fitted (0 = full resolution; a larger one
+    /// stops the fit early, its warp still in finest-level coordinates).
+    pub finest: usize,
     /// Every `k`-th pixel of each row of the finest level is used, and every
     /// `max(1, k / 4^l)`-th of level `l` up to [`COARSE_LEVEL_SAMPLES`]
     /// pixels ([`level_stride`]), from a phase that is scrambled from row to
@@ -461,7 +464,7 @@ pub(crate) fn register(
     for _ in 0..coarsest {
         v = v.coarser();
     }
-    for level in (0..=coarsest).rev() {
+    for level in (s.finest.min(coarsest)..=coarsest).rev() {
         let tl = &tmpl[level];
         let im = &img[level];
         let half = (
@@ -846,6 +849,7 @@ mod tests {
             max_iterations: 20,
             tolerance_px: 2e-3,
             coarsest: 2,
+            finest: 0,
             pixel_stride: 1,
         };
         let noise = NoiseModel {

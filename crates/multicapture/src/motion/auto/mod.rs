@@ -478,6 +478,7 @@ pub fn estimate_motion(
             max_iterations: if coarse { 20 } else { 8 },
             tolerance_px: 2e-3,
             coarsest: if coarse { levels - 1 } else { 0 },
+            finest: 0,
             pixel_stride,
         };
         let mut coarse = !warm;
@@ -998,8 +999,8 @@ fn track_groups(
             _ => GlobalModel::lerp(&fits[j - 2].warp, &fits[j - 1].warp, 2.0),
         };
         let tpyr = template_pyramid(template.clone(), coarse.coarsest + 1);
-        let candidate = |settings: &RegSettings| {
-            let f = global::register(&tpyr, &images[j], nm, &init, settings);
+        let candidate = |settings: &RegSettings, init: &GlobalModel| {
+            let f = global::register(&tpyr, &images[j], nm, init, settings);
             let loss = group_loss(
                 &template,
                 tnoise,
@@ -1011,7 +1012,36 @@ fn track_groups(
             );
             (loss, f)
         };
-        let (from_coarse, from_fine) = rayon::join(|| candidate(coarse), || candidate(fine));
+        // The coarse-to-fine candidate's coarse levels, beside the
+        // full-resolution one; where the coarse levels end within
+        // `SAME_BASIN_PX` of where the full-resolution fit converged, the
+        // finest level's iterations from there would converge to the same
+        // optimum of the same loss (measured: they did, to the fits' own
+        // dither), so they are not run again.
+        let above_finest = RegSettings {
+            finest: 1,
+            ..*coarse
+        };
+        let (coarse_levels, from_fine) = rayon::join(
+            || global::register(&tpyr, &images[j], nm, &init, &above_finest),
+            || candidate(fine, &init),
+        );
+        let from_coarse = if coarse.coarsest == 0
+            || warp_distance(&coarse_levels.warp, &from_fine.1.warp, rows, cols) >= SAME_BASIN_PX
+        {
+            let finest_only = RegSettings {
+                coarsest: 0,
+                ..*coarse
+            };
+            let start = if coarse.coarsest == 0 {
+                init
+            } else {
+                coarse_levels.warp
+            };
+            candidate(&finest_only, &start)
+        } else {
+            from_fine
+        };
         // the coarse-to-fine fit wins ties
         let best = if from_fine.0 < from_coarse.0 {
             from_fine.1
@@ -1022,6 +1052,12 @@ fn track_groups(
     }
     fits
 }
+
+/// Two fits whose warps place no sensor corner this far apart (pixels)
+/// start in the same basin of the finest level's loss
+/// ([`track_groups`]): a quarter of the shortest period a texture can have
+/// on the pixel lattice (2 px), so that no alias lies between them.
+const SAME_BASIN_PX: f64 = 0.25;
 
 /// The robust (Huber) loss of one group mean `img` against `template` seen
 /// through `warp` (template coordinates to image coordinates), noise models
@@ -1225,6 +1261,7 @@ fn rich_model_may_help(
         max_iterations: 1,
         tolerance_px: 0.0,
         coarsest: 0,
+        finest: 0,
         pixel_stride: translation.stride,
     };
     let tpyr = template_pyramid(translation.template.clone(), 1);
