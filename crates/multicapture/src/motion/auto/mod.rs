@@ -508,13 +508,28 @@ pub fn estimate_motion(
             coarse = false;
             let from_scratch = pass == 0 && settings.coarsest > 0;
             let tpyr = template_pyramid(fit_template, settings.coarsest + 1);
-            fits = (0..groups.len())
-                .into_par_iter()
-                .map(|j| {
-                    let nm = noise[j].plus(tnoise);
-                    global::register(&tpyr, &images[j], nm, &warps[j], &settings)
-                })
-                .collect();
+            let fit_all =
+                |settings: &RegSettings, from: &[GlobalModel]| -> Vec<global::Registration> {
+                    (0..groups.len())
+                        .into_par_iter()
+                        .map(|j| {
+                            let nm = noise[j].plus(tnoise);
+                            global::register(&tpyr, &images[j], nm, &from[j], settings)
+                        })
+                        .collect()
+                };
+            // From scratch, the usual start's coarse levels first (see below).
+            fits = if from_scratch {
+                fit_all(
+                    &RegSettings {
+                        finest: 1,
+                        ..settings
+                    },
+                    &warps,
+                )
+            } else {
+                fit_all(&settings, &warps)
+            };
             if from_scratch {
                 // The mean of all captures is blurred by the motion itself; a
                 // fine periodic texture can average out in it (and in coarse
@@ -530,47 +545,64 @@ pub fn estimate_motion(
                     &settings_for(false, stride),
                     opts.huber_k,
                 );
-                let loss = |f: &[global::Registration]| {
-                    let w: Vec<GlobalModel> = f.iter().map(|r| r.warp).collect();
-                    let t = compensated_mean(&images, &groups, |j| w[j], rows, cols);
-                    (0..groups.len())
-                        .into_par_iter()
-                        .map(|j| {
-                            group_loss(
-                                &t,
-                                moving_noise,
-                                &images[j][0],
-                                noise[j],
-                                &w[j],
-                                opts.huber_k,
-                                stride,
-                            )
-                        })
-                        .collect::<Vec<f64>>()
-                        .iter()
-                        .sum::<f64>()
-                };
-                // Both are fits of `m` parameters per group to noisy data;
-                // the tracked start must win by more than chance would give
-                // `m J` extra free parameters (a likelihood-ratio margin), so
-                // that on a scene without the information to tell (noise, a
-                // flat region) the usual start stands.
-                let dof = (kind.parameters() * groups.len()) as f64;
-                let margin = dof + opts.significance_sigma * (2.0 * dof).sqrt();
-                if loss(&tracked) < loss(&fits) - margin {
+                // Where the usual start's coarse levels already end within
+                // `SAME_BASIN_PX` of the tracked fits in every group (both
+                // referred to capture 1), the two starts lie in the same
+                // basin of the refinement passes that follow, which take
+                // either to the same optimum: the tracked fits (finest level
+                // done) go on, and the usual start's finest level and the
+                // comparison are not run.
+                let coarse_warps: Vec<GlobalModel> = fits.iter().map(|f| f.warp).collect();
+                let tracked_warps: Vec<GlobalModel> = tracked.iter().map(|f| f.warp).collect();
+                let same_basin = referred_to_capture_1(&coarse_warps, &centres)
+                    .iter()
+                    .zip(referred_to_capture_1(&tracked_warps, &centres))
+                    .all(|(a, b)| warp_distance(a, &b, rows, cols) < SAME_BASIN_PX);
+                if same_basin {
                     fits = tracked;
+                } else {
+                    fits = fit_all(
+                        &RegSettings {
+                            coarsest: 0,
+                            ..settings
+                        },
+                        &coarse_warps,
+                    );
+                    let loss = |f: &[global::Registration]| {
+                        let w: Vec<GlobalModel> = f.iter().map(|r| r.warp).collect();
+                        let t = compensated_mean(&images, &groups, |j| w[j], rows, cols);
+                        (0..groups.len())
+                            .into_par_iter()
+                            .map(|j| {
+                                group_loss(
+                                    &t,
+                                    moving_noise,
+                                    &images[j][0],
+                                    noise[j],
+                                    &w[j],
+                                    opts.huber_k,
+                                    stride,
+                                )
+                            })
+                            .collect::<Vec<f64>>()
+                            .iter()
+                            .sum::<f64>()
+                    };
+                    // Both are fits of `m` parameters per group to noisy data;
+                    // the tracked start must win by more than chance would give
+                    // `m J` extra free parameters (a likelihood-ratio margin), so
+                    // that on a scene without the information to tell (noise, a
+                    // flat region) the usual start stands.
+                    let dof = (kind.parameters() * groups.len()) as f64;
+                    let margin = dof + opts.significance_sigma * (2.0 * dof).sqrt();
+                    if loss(&tracked) < loss(&fits) - margin {
+                        fits = tracked;
+                    }
                 }
             }
             let previous = std::mem::take(&mut warps);
-            warps = fits.iter().map(|f| f.warp).collect();
-            // refer to capture 1
-            let (s, w) = time_weights(&centres, 1.0);
-            let at1 = GlobalModel::lerp(&warps[s], &warps[s + 1], w);
-            if let Some(inv) = at1.inverse() {
-                for wj in warps.iter_mut() {
-                    *wj = wj.compose(&inv);
-                }
-            }
+            let fitted: Vec<GlobalModel> = fits.iter().map(|f| f.warp).collect();
+            warps = referred_to_capture_1(&fitted, &centres);
             let change = previous
                 .iter()
                 .zip(&warps)
@@ -1053,10 +1085,28 @@ fn track_groups(
     fits
 }
 
+/// The group warps `warps` (group centres `centres`) composed with the
+/// inverse of their interpolation at capture 1, so that capture 1 defines
+/// the coordinates (unchanged where that warp is singular).
+fn referred_to_capture_1(warps: &[GlobalModel], centres: &[f64]) -> Vec<GlobalModel> {
+    let mut out = warps.to_vec();
+    let (s, w) = time_weights(centres, 1.0);
+    let at1 = GlobalModel::lerp(&warps[s], &warps[s + 1], w);
+    if let Some(inv) = at1.inverse() {
+        for wj in out.iter_mut() {
+            *wj = wj.compose(&inv);
+        }
+    }
+    out
+}
+
 /// Two fits whose warps place no sensor corner this far apart (pixels)
-/// start in the same basin of the finest level's loss
-/// ([`track_groups`]): a quarter of the shortest period a texture can have
-/// on the pixel lattice (2 px), so that no alias lies between them.
+/// start in the same basin of the finest level's loss: a quarter of the
+/// shortest period a texture can have on the pixel lattice (2 px), so that
+/// no alias lies between them. Used where a finest-level fit would only
+/// repeat one that already converged there: the tracked start's two
+/// candidates ([`track_groups`]) and the usual start against the tracked
+/// one (`estimate_motion`'s first pass).
 const SAME_BASIN_PX: f64 = 0.25;
 
 /// The robust (Huber) loss of one group mean `img` against `template` seen
