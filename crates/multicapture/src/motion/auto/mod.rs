@@ -518,33 +518,39 @@ pub fn estimate_motion(
                         })
                         .collect()
                 };
-            // From scratch, the usual start's coarse levels first (see below).
-            fits = if from_scratch {
-                fit_all(
-                    &RegSettings {
-                        finest: 1,
-                        ..settings
-                    },
-                    &warps,
-                )
+            if !from_scratch {
+                fits = fit_all(&settings, &warps);
             } else {
-                fit_all(&settings, &warps)
-            };
-            if from_scratch {
                 // The mean of all captures is blurred by the motion itself; a
                 // fine periodic texture can average out in it (and in coarse
                 // pyramid levels) entirely. Tracking group to group from the
                 // previous motion does not depend on it: keep whichever start
-                // fits the data better.
-                let tracked = track_groups(
-                    &images,
-                    &groups,
-                    &noise,
-                    &data,
-                    &settings,
-                    &settings_for(false, stride),
-                    opts.huber_k,
+                // fits the data better. The usual start's coarse levels run
+                // beside the tracking (whose group-to-group sequence leaves
+                // a core idle at times).
+                let (coarse_fits, tracked) = rayon::join(
+                    || {
+                        fit_all(
+                            &RegSettings {
+                                finest: 1,
+                                ..settings
+                            },
+                            &warps,
+                        )
+                    },
+                    || {
+                        track_groups(
+                            &images,
+                            &groups,
+                            &noise,
+                            &data,
+                            &settings,
+                            &settings_for(false, stride),
+                            opts.huber_k,
+                        )
+                    },
                 );
+                fits = coarse_fits;
                 // Where the usual start's coarse levels already end within
                 // `SAME_BASIN_PX` of the tracked fits in every group (both
                 // referred to capture 1), the two starts lie in the same
