@@ -991,15 +991,6 @@ fn mask_outlier_tiles(
     out
 }
 
-/// The step size (pixels) at which the tracked start's registrations stop
-/// (the others stop at 0.002): half the global precision target. These fits
-/// only have to land in the basin of the refinement passes that follow, and
-/// where they are compared with the usual start (the two more than
-/// [`SAME_BASIN_PX`] apart) an error this size costs each group's loss
-/// about half a unit against a margin of `dof + 2 sqrt(2 dof)`. Measured on
-/// the motion benchmark: 3% less time, `reproduce` tables unchanged.
-const TRACKED_START_TOLERANCE_PX: f64 = 0.01;
-
 /// Registrations of the groups by tracking: group `j` against the
 /// compensated mean of groups `0..j`, from the motion extrapolated from the
 /// two previous groups, coarse to fine and at full resolution only (the one
@@ -1014,14 +1005,6 @@ fn track_groups(
     huber_k: f64,
 ) -> Vec<global::Registration> {
     let (rows, cols) = (data.rows, data.cols);
-    let coarse = &RegSettings {
-        tolerance_px: TRACKED_START_TOLERANCE_PX,
-        ..*coarse
-    };
-    let fine = &RegSettings {
-        tolerance_px: TRACKED_START_TOLERANCE_PX,
-        ..*fine
-    };
     let mut fits: Vec<global::Registration> = Vec::with_capacity(groups.len());
     // the compensated mean of the groups fitted so far, kept as running sums
     let mut running = PulledMean::new(rows, cols);
