@@ -501,25 +501,26 @@ pub(crate) fn register(
             if level == 0 {
                 info = h;
             }
-            // A step that turns back on the previous one (more than 120
-            // degrees between their corner motions, of similar size) is the
+            // A step that undoes the previous one (returns the corners to
+            // within a quarter of its motion, `REVERSAL_RATIO`) closes the
             // two-cycle Gauss-Newton falls into at a kink of the bilinear
             // loss, where the optimum usually sits (the template's own
             // pixel lattice): the optimum lies between the two iterates, so
             // take half the step and stop. Left alone, the iterations dither
-            // between the two to the iteration limit (measured on the motion
-            // benchmark's 256x256x16 stack: the first pass's fits took 2.0 M
-            // samples, 0.96 M with this stop, the same result to 0.01 dB).
+            // between the two to the iteration limit and end at whichever
+            // of them that limit falls on. (Measured on the motion
+            // benchmark's 256x256x16 stack: 3% of all registration samples;
+            // most such cycles arose in fits that `SAME_BASIN_PX` in the
+            // motion module now skips. A looser test, any step turned more
+            // than 120 degrees against the previous one, also cut damped
+            // oscillations short and moved low-light fits.)
             let corners = CORNERS.map(|(sr, sc)| step.apply(sr * half.0, sc * half.1));
             let reverses = previous.is_some_and(|p| {
-                let (dot, a2, b2) = p.iter().zip(&corners).fold((0.0, 0.0, 0.0), |acc, (p, q)| {
-                    (
-                        acc.0 + p.0 * q.0 + p.1 * q.1,
-                        acc.1 + p.0 * p.0 + p.1 * p.1,
-                        acc.2 + q.0 * q.0 + q.1 * q.1,
-                    )
+                let (back2, p2) = p.iter().zip(&corners).fold((0.0, 0.0), |acc, (p, q)| {
+                    let (sr, sc) = (p.0 + q.0, p.1 + q.1);
+                    (acc.0 + sr * sr + sc * sc, acc.1 + p.0 * p.0 + p.1 * p.1)
                 });
-                dot < -0.5 * (a2 * b2).sqrt() && b2 <= 4.0 * a2 && a2 <= 4.0 * b2
+                back2 <= REVERSAL_RATIO * REVERSAL_RATIO * p2
             });
             if reverses {
                 step = step.scaled(0.5);
@@ -583,6 +584,10 @@ const MAX_COARSE_ITERATIONS: usize = 8;
 /// is far inside the noise, and the iterations of a bilinear-interpolated
 /// loss would only dither around the optimum beyond it.
 const CONVERGED_STEP_Z2: f64 = 0.01;
+
+/// A step that undoes the previous one to within this fraction of its
+/// corner motion closes a two-cycle ([`register`]).
+const REVERSAL_RATIO: f64 = 0.25;
 
 /// The first column of row `r` in the `stride` lattice of
 /// [`RegSettings::pixel_stride`]: a hash of the row, so that the lattice
