@@ -800,3 +800,28 @@ fn translated_group_means_are_the_per_pixel_samples() {
     // some pixels have data, some (off the sensor at the 6.5 px shift) none
     assert!(checked > 0 && checked < rows * cols, "checked {checked}");
 }
+
+#[test]
+fn warps_referred_to_capture_1_put_capture_1_at_the_identity() {
+    // group warps of a translation in the template's frame, groups of 4
+    // captures (centres 2.5, 6.5, ...): after referring them to capture 1,
+    // the warp interpolated at capture 1 is the identity and the relative
+    // motion between groups is kept
+    let groups = make_groups(16, 4);
+    let centres: Vec<f64> = groups.iter().map(Group::centre).collect();
+    let warps: Vec<GlobalModel> = centres
+        .iter()
+        .map(|&t| GlobalModel::translation(0.3 * t - 2.0, -0.5 * t + 1.0))
+        .collect();
+    let referred = referred_to_capture_1(&warps, &centres);
+    let (s, w) = time_weights(&centres, 1.0);
+    let at1 = GlobalModel::lerp(&referred[s], &referred[s + 1], w);
+    let (dr, dc) = at1.displacement(10.0, 20.0);
+    assert!(
+        dr.abs() < 1e-12 && dc.abs() < 1e-12,
+        "capture 1 at ({dr}, {dc})"
+    );
+    let (r0, c0) = referred[0].displacement(10.0, 20.0);
+    let (r3, c3) = referred[3].displacement(10.0, 20.0);
+    assert!((r3 - r0 - 0.3 * 12.0).abs() < 1e-9 && (c3 - c0 + 0.5 * 12.0).abs() < 1e-9);
+}
