@@ -76,6 +76,15 @@ impl GlobalModel {
         }
     }
 
+    /// `(drow, dcol)` where the model is a pure translation, whose `apply`
+    /// is then exactly `(r + drow, c + dcol)` (the row-wise fast paths rely
+    /// on that); `None` otherwise.
+    pub fn as_translation(&self) -> Option<(f64, f64)> {
+        let m = &self.matrix;
+        (m[0][0] == 1.0 && m[0][1] == 0.0 && m[1][0] == 0.0 && m[1][1] == 1.0)
+            .then_some((m[0][2], m[1][2]))
+    }
+
     /// A rotation by `angle_rad` about `(row, col) = centre`: positive angles
     /// turn the +col axis toward +row (clockwise on screen, rows down).
     pub fn rotation(angle_rad: f64, centre: (f64, f64)) -> Self {

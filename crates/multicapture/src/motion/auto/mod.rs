@@ -1481,17 +1481,13 @@ fn compensated_group_mean(
     let captures = g.a + 1..=g.b;
     let mut out = Plane::filled(rows, cols, f32::NAN);
     let mut scale = Plane::filled(rows, cols, 1.0);
-    // Where every capture's warp is a translation (`apply` is exactly
-    // `(r + m02, c + m12)`), a capture's column taps are the same on every
-    // row and its row taps on every column: found once, the same samples
-    // and factors to the bit as the per-pixel path.
+    // Where every capture's warp is a translation
+    // ([`GlobalModel::as_translation`]), a capture's column taps are the
+    // same on every row and its row taps on every column: found once, the
+    // same samples and factors to the bit as the per-pixel path.
     let translations: Option<Vec<(f64, f64)>> = captures
         .clone()
-        .map(|k| {
-            let m = &global[k - 1].matrix;
-            (m[0][0] == 1.0 && m[0][1] == 0.0 && m[1][0] == 0.0 && m[1][1] == 1.0)
-                .then_some((m[0][2], m[1][2]))
-        })
+        .map(|k| global[k - 1].as_translation())
         .collect();
     if let Some(shifts) = translations {
         // per capture of the group, per column: the taps and the factor's
@@ -1624,10 +1620,8 @@ fn compensated_mean(
 /// (whose `apply` is exactly `(r + m02, c + m12)`) through
 /// [`PulledMean::add_translated`], the same samples found row by row.
 fn add_warped(mean: &mut PulledMean, img: &Plane, w: f64, warp: &GlobalModel) {
-    let m = &warp.matrix;
-    if m[0][0] == 1.0 && m[0][1] == 0.0 && m[1][0] == 0.0 && m[1][1] == 1.0 {
-        mean.add_translated(img, w, m[0][2], m[1][2]);
-    } else {
-        mean.add(img, w, |r, c| warp.apply(r as f64, c as f64));
+    match warp.as_translation() {
+        Some((drow, dcol)) => mean.add_translated(img, w, drow, dcol),
+        None => mean.add(img, w, |r, c| warp.apply(r as f64, c as f64)),
     }
 }
