@@ -1037,36 +1037,37 @@ fn track_groups(
             _ => GlobalModel::lerp(&fits[j - 2].warp, &fits[j - 1].warp, 2.0),
         };
         let tpyr = template_pyramid(template.clone(), coarse.coarsest + 1);
-        let candidate = |settings: &RegSettings, init: &GlobalModel| {
-            let f = global::register(&tpyr, &images[j], nm, init, settings);
-            let loss = group_loss(
+        let loss = |f: &global::Registration| {
+            group_loss(
                 &template,
                 tnoise,
                 &images[j][0],
                 noise[j],
                 &f.warp,
                 huber_k,
-                settings.pixel_stride,
-            );
-            (loss, f)
+                fine.pixel_stride,
+            )
         };
         // The coarse-to-fine candidate's coarse levels, beside the
         // full-resolution one; where the coarse levels end within
         // `SAME_BASIN_PX` of where the full-resolution fit converged, the
         // finest level's iterations from there would converge to the same
         // optimum of the same loss (measured: they did, to the fits' own
-        // dither), so they are not run again.
+        // dither), so they are not run again, and there is nothing to
+        // compare.
         let above_finest = RegSettings {
             finest: 1,
             ..*coarse
         };
         let (coarse_levels, from_fine) = rayon::join(
             || global::register(&tpyr, &images[j], nm, &init, &above_finest),
-            || candidate(fine, &init),
+            || global::register(&tpyr, &images[j], nm, &init, fine),
         );
-        let from_coarse = if coarse.coarsest == 0
-            || warp_distance(&coarse_levels.warp, &from_fine.1.warp, rows, cols) >= SAME_BASIN_PX
+        let best = if coarse.coarsest > 0
+            && warp_distance(&coarse_levels.warp, &from_fine.warp, rows, cols) < SAME_BASIN_PX
         {
+            from_fine
+        } else {
             let finest_only = RegSettings {
                 coarsest: 0,
                 ..*coarse
@@ -1076,15 +1077,13 @@ fn track_groups(
             } else {
                 coarse_levels.warp
             };
-            candidate(&finest_only, &start)
-        } else {
-            from_fine
-        };
-        // the coarse-to-fine fit wins ties
-        let best = if from_fine.0 < from_coarse.0 {
-            from_fine.1
-        } else {
-            from_coarse.1
+            let from_coarse = global::register(&tpyr, &images[j], nm, &start, &finest_only);
+            // the coarse-to-fine fit wins ties
+            if loss(&from_fine) < loss(&from_coarse) {
+                from_fine
+            } else {
+                from_coarse
+            }
         };
         fits.push(best);
     }
