@@ -610,6 +610,20 @@ pub(crate) fn lattice_phase(r: usize, stride: usize) -> usize {
     ((h >> 32) % stride as u64) as usize
 }
 
+/// The columns of row `r` (of `cols`) on the lattice of stride `stride`
+/// (at least 1) that the registrations use: every `stride`-th from
+/// [`lattice_phase`]. The fits, the losses that compare them and the
+/// outlier mask of their template all read these pixels.
+#[inline]
+pub(crate) fn lattice_columns(
+    r: usize,
+    stride: usize,
+    cols: usize,
+) -> std::iter::StepBy<std::ops::Range<usize>> {
+    let stride = stride.max(1);
+    (lattice_phase(r, stride)..cols).step_by(stride)
+}
+
 /// The most lattice pixels a level coarser than the finest uses.
 ///
 /// A coarse level only has to bring the warp into the basin of the next
@@ -663,8 +677,7 @@ fn gauss_newton_step(
         let mut g = [0.0f64; M];
         for r in b * GN_BLOCK_ROWS..((b + 1) * GN_BLOCK_ROWS).min(im.rows) {
             let yr = r as f64 - cr;
-            let first = lattice_phase(r, stride);
-            for c in (first..im.cols).step_by(stride) {
+            for c in lattice_columns(r, stride, im.cols) {
                 let x = im.data[r * im.cols + c];
                 if x.is_nan() {
                     continue;

@@ -149,20 +149,37 @@ impl Ctx<'_> {
     /// depends on `v` (what remains, the reference's share, is modelled).
     #[inline]
     fn z(&self, j: usize, r: usize, c: usize, v: [f64; 2], ref_factor: f64) -> Option<(f64, f64)> {
+        let reference = self.reference_for(j);
+        let taps = Taps::at(
+            r as f64 - v[0],
+            c as f64 - v[1],
+            reference.rows,
+            reference.cols,
+        )?;
+        let (e, var) = self.residual(j, r, c, &taps, ref_factor)?;
+        Some((e / var.sqrt(), var))
+    }
+
+    /// The residual `C_j(y) - R(y - v)` of [`Ctx::z`] (not normalised) and
+    /// its variance, the reference read at `taps`, the bilinear taps of
+    /// `y - v`; `None` where there is no data.
+    #[inline]
+    fn residual(
+        &self,
+        j: usize,
+        r: usize,
+        c: usize,
+        taps: &Taps,
+        ref_factor: f64,
+    ) -> Option<(f64, f64)> {
         let x = self.comp[j].at(r, c);
-        if x.is_nan() {
-            return None;
-        }
-        let t = self
-            .reference_for(j)
-            .sample(r as f64 - v[0], c as f64 - v[1]);
-        if t.is_nan() {
+        let t = self.reference_for(j).sample_at(taps);
+        if x.is_nan() || t.is_nan() {
             return None;
         }
         let var = f64::from(self.vscale[j].at(r, c)) * self.noise[j].variance(t, 0)
             + ref_factor * self.ref_noise.variance(t, 0);
-        let e = f64::from(x - t);
-        Some((e / var.sqrt(), var))
+        Some((f64::from(x - t), var))
     }
 
     /// The reference group `j` is compared with.
@@ -298,11 +315,8 @@ impl Ctx<'_> {
         }
         // Penalised Gauss-Newton refinement: R(y - v - d) ~ R(y - v) - grad R . d.
         let mut v = best.1;
-        let reference = self.reference_for(j);
         let (grp, gcp) = self.grads_for(j);
-        let (comp, vscale) = (&self.comp[j], &self.vscale[j]);
-        let (noise, ref_noise) = (self.noise[j], self.ref_noise);
-        let (rows, cols) = (reference.rows, reference.cols);
+        let (rows, cols) = (grp.rows, grp.cols);
         for _ in 0..6 {
             let f = bilinear_variance_factor(v[0], v[1]);
             let mut h = [[lambda, 0.0], [0.0, lambda]];
@@ -315,14 +329,12 @@ impl Ctx<'_> {
                         continue;
                     };
                     let (gr, gc) = (grp.sample_at(&taps), gcp.sample_at(&taps));
-                    let x = comp.at(r, c);
-                    let t = reference.sample_at(&taps);
-                    if gr.is_nan() || gc.is_nan() || x.is_nan() || t.is_nan() {
+                    if gr.is_nan() || gc.is_nan() {
                         continue;
                     }
-                    let var = f64::from(vscale.at(r, c)) * noise.variance(t, 0)
-                        + f * ref_noise.variance(t, 0);
-                    let e = f64::from(x - t);
+                    let Some((e, var)) = self.residual(j, r, c, &taps, f) else {
+                        continue;
+                    };
                     let w = huber_weight(e / var.sqrt(), self.huber_k) / var;
                     let (gr, gc) = (f64::from(gr), f64::from(gc));
                     h[0][0] += w * gr * gr;

@@ -928,7 +928,6 @@ fn mask_outlier_tiles(
     warps: &[GlobalModel],
     stride: usize,
 ) -> Plane {
-    let stride = stride.max(1);
     let (rows, cols) = (template.rows, template.cols);
     let (trows, tcols) = (rows.div_ceil(OUTLIER_TILE), cols.div_ceil(OUTLIER_TILE));
     let inverses: Vec<GlobalModel> = warps.iter().map(|w| w.inverse().unwrap_or(*w)).collect();
@@ -941,7 +940,7 @@ fn mask_outlier_tiles(
             let mut acc = vec![(0.0f64, 0usize); trows * tcols];
             let img = &images[j][0];
             for r in 0..rows {
-                for c in (global::lattice_phase(r, stride)..cols).step_by(stride) {
+                for c in global::lattice_columns(r, stride, cols) {
                     let x = img.data[r * cols + c];
                     let (tr, tc) = inverses[j].apply(r as f64, c as f64);
                     let t = template.sample(tr, tc);
@@ -1068,16 +1067,17 @@ fn track_groups(
         {
             from_fine
         } else {
-            let finest_only = RegSettings {
-                coarsest: 0,
-                ..*coarse
-            };
-            let start = if coarse.coarsest == 0 {
-                init
+            // without coarse levels, `coarse_levels` is already the fit of
+            // the finest level
+            let from_coarse = if coarse.coarsest == 0 {
+                coarse_levels
             } else {
-                coarse_levels.warp
+                let finest_only = RegSettings {
+                    coarsest: 0,
+                    ..*coarse
+                };
+                global::register(&tpyr, &images[j], nm, &coarse_levels.warp, &finest_only)
             };
-            let from_coarse = global::register(&tpyr, &images[j], nm, &start, &finest_only);
             // the coarse-to-fine fit wins ties
             if loss(&from_fine) < loss(&from_coarse) {
                 from_fine
@@ -1136,7 +1136,6 @@ fn group_loss(
     huber_k: f64,
     stride: usize,
 ) -> f64 {
-    let stride = stride.max(1);
     let Some(inverse) = warp.inverse() else {
         return f64::INFINITY;
     };
@@ -1149,7 +1148,7 @@ fn group_loss(
             let mut loss = 0.0;
             let mut count = 0usize;
             let mut lattice = 0usize;
-            for c in (global::lattice_phase(r, stride)..cols).step_by(stride) {
+            for c in global::lattice_columns(r, stride, cols) {
                 lattice += 1;
                 let x = img.data[r * cols + c];
                 let (tr, tc) = inverse.apply(r as f64, c as f64);
