@@ -18,7 +18,8 @@ use ndarray::{Array3, Array4, ArrayView4};
 use crate::error::{Error, Result};
 use crate::estimate::paper::{PaperMotion, paper_pipeline};
 use crate::estimate::tracked::{
-    StaticPreference, TrackedOptions, prefer_static_where_consistent, reconstruct_tracked,
+    StaticPreference, TrackedOptions, own_ramp_where_track_fails, prefer_static_where_consistent,
+    reconstruct_tracked,
 };
 use crate::estimate::{PixelEstimator, Reconstruction, reconstruct_pixels};
 use crate::motion::{MotionField, oracle};
@@ -39,6 +40,22 @@ use crate::tracks::Track;
 /// 27.97 / 29.16 / 33.90 dB on dead-leaves / cameraman / lena; with it
 /// (tested from the second sample) 42.56 / 42.74 / 42.06 dB.
 pub const JUMP_SIGMA: f64 = 4.0;
+
+/// With estimated motion, a track whose goodness of fit is beyond this many
+/// standard deviations of its chi-square gives way to the pixel's own ramp
+/// where that fits ([`own_ramp_where_track_fails`]): a false alarm about
+/// once per 1000 correct 16-capture tracks, and even then only a cost in
+/// precision (the ramp is unbiased up to its first change of surface).
+///
+/// The case it is for: a background point just ahead of a moving object,
+/// whose local choice of motion took the object's trajectory (in the
+/// motion stage's group means the two are alike there), so that its track
+/// runs over the background ahead and crosses its edges. On `reproduce
+/// motion`'s object case (100x100, seeds 1-3, 9 to 21 pixels of 10000
+/// replaced) auto + blue gained +0.16 / +0.91 / +0.78 dB on dead-leaves,
+/// +0.14 / -0.18 / +0.09 on cameraman and +0.63 / +0.76 / +0.73 on lena
+/// (measured outside the pipeline, on its outputs).
+pub const TRACK_FIT_SIGMA: f64 = 4.0;
 
 /// Where the motion comes from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -175,6 +192,8 @@ pub fn reconstruct(
         (EstimatorKind::Liu, _) => per_pixel(PixelEstimator::Liu),
         (EstimatorKind::Blue, MotionMethod::None) => per_pixel(PixelEstimator::Blue),
         (EstimatorKind::Blue, motion) => {
+            // with estimated motion, where it chose local trajectories
+            let mut local_mask = None;
             let (displacement, paper_field) = match motion {
                 MotionMethod::Paper => {
                     let field = paper_block_match_stack(stack, progress)?;
@@ -193,6 +212,7 @@ pub fn reconstruct(
                         &crate::motion::auto::AutoMotionOptions::default(),
                         progress,
                     )?;
+                    local_mask = Some(auto.local_mask);
                     (auto.displacement, None)
                 }
                 MotionMethod::None => unreachable!("handled above"),
@@ -206,7 +226,16 @@ pub fn reconstruct(
             };
             let mut reconstruction =
                 reconstruct_tracked(stack, displacement.view(), &tracked, progress)?;
-            if motion == MotionMethod::Auto {
+            // estimated motion (the mask of its local choices is there)
+            if let Some(local) = &local_mask {
+                own_ramp_where_track_fails(
+                    stack,
+                    &mut reconstruction,
+                    displacement.view(),
+                    &tracked,
+                    TRACK_FIT_SIGMA,
+                    local,
+                )?;
                 let fixed = reconstruct_pixels(stack, PixelEstimator::Blue, progress)?;
                 prefer_static_where_consistent(
                     &mut reconstruction,

@@ -150,6 +150,12 @@ struct Sample {
     n_taps: usize,
     /// Sum of squared weights.
     w2: f64,
+    /// Where the sample was read relative to the point's position, pixels
+    /// (the nearest pixel's offset; 0 for bilinear samples).
+    offset_px: [f32; 2],
+    /// Variance (electrons^2) that reading the sample away from the point
+    /// adds; 0 except in [`own_ramp_where_track_fails`]'s tolerant test.
+    position_var_e2: f64,
 }
 
 impl Sample {
@@ -242,7 +248,7 @@ impl<'a> Chain<'a> {
     /// The LDL^T step for sample `s`: its pivot `d`, forward-solved datum `y`
     /// and forward-solved one `u` (innovation `y - u mu` has variance `d`).
     fn step(&self, s: &Sample, shot_e2: f64, noise: &TrackNoise) -> (f64, f64, f64) {
-        let diag = s.w2 * (shot_e2 + noise.increment_read_var(s.capture));
+        let diag = s.w2 * (shot_e2 + noise.increment_read_var(s.capture)) + s.position_var_e2;
         // Covariance with the previous sample: only through a read both use,
         // i.e. adjacent captures on a shared pixel (non-destructive).
         let off = match self.prev {
@@ -364,6 +370,13 @@ fn admit_samples(
     }
 }
 
+/// The shot variance per unit weight of a sample at photocurrent `mu_e`
+/// (electrons per capture), dark charge included, floored as the per-pixel
+/// estimator floors it.
+fn shot_var_e2(mu_e: f64, noise: &TrackNoise) -> f64 {
+    (mu_e.max(0.0) + noise.dark_e).max(MIN_SHOT_VAR_E2)
+}
+
 /// The final statistics of one track. A pilot sweep with data-independent
 /// weights (shot variance = the dark term alone: the read-noise-optimal
 /// weights, so the pilot is exactly unbiased); then, with the jump test on,
@@ -381,7 +394,7 @@ fn estimate_track(
     if samples.is_empty() {
         return ChainStats::default();
     }
-    let shot = |mu: f64| (mu.max(0.0) + noise.dark_e).max(MIN_SHOT_VAR_E2);
+    let shot = |mu: f64| shot_var_e2(mu, noise);
     let pilot = sweep(samples, shot(0.0), noise);
     let (used, mut st): (&[Sample], ChainStats) = match opts.jump_sigma {
         Some(sigma) => {
@@ -435,16 +448,7 @@ pub fn reconstruct_tracked(
     {
         return Err(Error::param("jump_sigma", format!("{s} (must be > 0)")));
     }
-    let meta = stack.meta();
-    let noise = TrackNoise {
-        read_var_e2: meta.read_variance_e2(),
-        reset_var_e2: meta.reset_read_variance_e2(),
-        destructive: meta.mode == ReadMode::Destructive,
-        dark_e: meta.dark_current_e_per_s * meta.tau_s,
-    };
-    let wells = Wells::new(stack);
-    let saturation = meta.saturation_e().unwrap_or(f64::INFINITY);
-    let out_scale = n as f64 / meta.gain_e_per_dv;
+    let inputs = TrackInputs::new(stack);
 
     progress.start("tracked estimate", rows as u64);
     let mut image = Array2::<f32>::zeros((rows, cols));
@@ -461,38 +465,26 @@ pub fn reconstruct_tracked(
         .zip(kept.axis_iter_mut(Axis(0)))
         .enumerate()
         .for_each(|(r, ((((mut im, mut var), mut ch), mut df), mut kp))| {
-            let mut samples: Vec<Sample> = Vec::with_capacity(n);
-            let mut kept_samples: Vec<Sample> = Vec::with_capacity(n);
+            let mut scratch = TrackScratch::new(n);
             for c in 0..cols {
-                samples.clear();
-                for k in 1..=n {
-                    let dr = displacement[[k - 1, r, c, 0]];
-                    let dc = displacement[[k - 1, r, c, 1]];
-                    if let Some(s) = make_sample(
-                        &wells,
-                        k,
-                        (r as f32 + dr, c as f32 + dc),
-                        opts.sampling,
-                        saturation,
-                        &noise,
-                    ) {
-                        samples.push(s);
-                    }
-                }
-                let st = estimate_track(&samples, &noise, opts, &mut kept_samples);
-                if st.len == 0 || st.info <= 0.0 {
-                    im[c] = 0.0;
-                    var[c] = f32::INFINITY;
-                    ch[c] = 0.0;
-                    df[c] = 0;
-                    kp[c] = 0;
-                    continue;
-                }
-                im[c] = (st.mean() * out_scale) as f32;
-                var[c] = (out_scale * out_scale / st.info) as f32;
-                ch[c] = st.chi2() as f32;
-                df[c] = (st.len - 1) as u16;
-                kp[c] = st.len as u16;
+                let st = inputs.track(
+                    r,
+                    c,
+                    |k| {
+                        (
+                            displacement[[k - 1, r, c, 0]],
+                            displacement[[k - 1, r, c, 1]],
+                        )
+                    },
+                    opts,
+                    &mut scratch,
+                );
+                let out = inputs.output(&st);
+                im[c] = out.image_dv;
+                var[c] = out.variance_dv2;
+                ch[c] = out.chi2;
+                df[c] = out.dof;
+                kp[c] = out.kept;
             }
             progress.inc(1);
         });
@@ -504,6 +496,261 @@ pub fn reconstruct_tracked(
         dof: Some(dof),
         kept_reads: kept,
     })
+}
+
+/// What every pixel's track reads: the wells, their noise and saturation,
+/// and the scale from electrons per capture to the output's DV at the full
+/// exposure.
+struct TrackInputs<'a> {
+    wells: Wells<'a>,
+    noise: TrackNoise,
+    saturation_e: f64,
+    out_scale: f64,
+    captures: usize,
+}
+
+/// The per-pixel buffers of [`TrackInputs::track`] (reused along a row).
+struct TrackScratch {
+    samples: Vec<Sample>,
+    kept: Vec<Sample>,
+}
+
+impl TrackScratch {
+    fn new(captures: usize) -> TrackScratch {
+        TrackScratch {
+            samples: Vec::with_capacity(captures),
+            kept: Vec::with_capacity(captures),
+        }
+    }
+}
+
+/// One pixel's entries of a [`Reconstruction`].
+struct TrackOutput {
+    image_dv: f32,
+    variance_dv2: f32,
+    chi2: f32,
+    dof: u16,
+    kept: u16,
+}
+
+impl<'a> TrackInputs<'a> {
+    fn new(stack: &'a CaptureStack) -> TrackInputs<'a> {
+        let meta = stack.meta();
+        TrackInputs {
+            wells: Wells::new(stack),
+            noise: TrackNoise {
+                read_var_e2: meta.read_variance_e2(),
+                reset_var_e2: meta.reset_read_variance_e2(),
+                destructive: meta.mode == ReadMode::Destructive,
+                dark_e: meta.dark_current_e_per_s * meta.tau_s,
+            },
+            saturation_e: meta.saturation_e().unwrap_or(f64::INFINITY),
+            out_scale: stack.captures() as f64 / meta.gain_e_per_dv,
+            captures: stack.captures(),
+        }
+    }
+
+    /// The track of the point seen at `(r, c)` during capture 1, at the
+    /// position `at(k)` relative to `(r, c)` during capture `k` (1-based).
+    fn track(
+        &self,
+        r: usize,
+        c: usize,
+        at: impl Fn(usize) -> (f32, f32),
+        opts: &TrackedOptions,
+        scratch: &mut TrackScratch,
+    ) -> ChainStats {
+        scratch.samples.clear();
+        for k in 1..=self.captures {
+            let (dr, dc) = at(k);
+            if let Some(s) = make_sample(
+                &self.wells,
+                k,
+                (r as f32 + dr, c as f32 + dc),
+                opts.sampling,
+                self.saturation_e,
+                &self.noise,
+            ) {
+                scratch.samples.push(s);
+            }
+        }
+        estimate_track(&scratch.samples, &self.noise, opts, &mut scratch.kept)
+    }
+
+    /// A track's entries in the output's units.
+    fn output(&self, st: &ChainStats) -> TrackOutput {
+        if st.len == 0 || st.info <= 0.0 {
+            return TrackOutput {
+                image_dv: 0.0,
+                variance_dv2: f32::INFINITY,
+                chi2: 0.0,
+                dof: 0,
+                kept: 0,
+            };
+        }
+        TrackOutput {
+            image_dv: (st.mean() * self.out_scale) as f32,
+            variance_dv2: (self.out_scale * self.out_scale / st.info) as f32,
+            chi2: st.chi2() as f32,
+            dof: (st.len - 1) as u16,
+            kept: st.len as u16,
+        }
+    }
+}
+
+/// The gradient `(d/drow, d/dcol)` of `image_dv` at `(r, c)` in electrons
+/// per capture (`image_dv / out_scale`): central differences, one-sided at
+/// the border, 0 across a non-finite neighbour or an axis of one pixel.
+fn image_gradient_e(image_dv: &Array2<f32>, r: usize, c: usize, out_scale: f64) -> [f64; 2] {
+    let (rows, cols) = image_dv.dim();
+    let at = |r: usize, c: usize| f64::from(image_dv[[r, c]]) / out_scale;
+    let diff = |lo: (usize, usize), hi: (usize, usize), span: usize| {
+        let d = (at(hi.0, hi.1) - at(lo.0, lo.1)) / span as f64;
+        if d.is_finite() { d } else { 0.0 }
+    };
+    let along = |i: usize, n: usize, pick: &dyn Fn(usize) -> (usize, usize)| {
+        if n < 2 {
+            return 0.0;
+        }
+        let (lo, hi) = (i.saturating_sub(1), (i + 1).min(n - 1));
+        diff(pick(lo), pick(hi), hi - lo)
+    };
+    [along(r, rows, &|i| (i, c)), along(c, cols, &|j| (r, j))]
+}
+
+/// Whether a fit's `chi2` on `dof` degrees of freedom is within `sigma`
+/// standard deviations of its mean under the model (`dof + sigma sqrt(2
+/// dof)`, the normal approximation of the chi-square); a fit without
+/// degrees of freedom is.
+pub fn fit_is_plausible(chi2: f64, dof: usize, sigma: f64) -> bool {
+    let dof = dof as f64;
+    chi2 <= dof + sigma * (2.0 * dof).sqrt()
+}
+
+/// Replaces the tracked estimate by the pixel's own ramp where the track
+/// fails its goodness of fit and the ramp does not; returns how many pixels
+/// it replaced. `displacement` is the field `tracked` was made along.
+///
+/// A track that follows one scene point gives samples of one photocurrent,
+/// and its `chi2` is chi-square with `dof` degrees of freedom under the
+/// noise model (measured: mean `chi2 / dof` 1.00 to 1.02 over the
+/// background of `reproduce motion`'s object scenes). The jump test ends a
+/// track at a change of surface that lasts, but a track that wanders over
+/// several surfaces in short stretches (a point placed on a moving object it
+/// is not part of, its samples running over the background ahead of it)
+/// passes step by step and fails as a whole: `chi2` beyond `dof + sigma
+/// sqrt(2 dof)` ([`fit_is_plausible`]; at `sigma = 4` and 15 degrees of
+/// freedom a correct track lands there with probability 1e-3).
+///
+/// A track also fails that way when it follows its point but reads each
+/// sample at the nearest pixel to a position between pixels (a continuous
+/// motion): each sample is then off by about `e . grad`, its offset `e`
+/// from the point times the image gradient there. Such a track still beats
+/// a ramp that ends at the first edge the motion slides across (measured on
+/// an object moving continuously: 3575 against 22042 squared error over the
+/// 40 object pixels that failed), so the test is run again with that
+/// error's square in every sample's variance (the gradient of `tracked` at
+/// the pixel, central differences: its own noise makes the tolerance a
+/// little larger, i.e. the fallback rarer), and a track that passes it
+/// stays. The gradient at the pixel is the gradient along a correct track
+/// (the texture moves with the point); a track that runs over other
+/// surfaces meets edges that it does not explain.
+///
+/// Where the track fails, the pixel's own ramp (`(r, c)` at every capture,
+/// with the jump test of `opts`) follows the point seen at capture 1 up to
+/// the first change of surface; it is taken when its own fit is plausible.
+/// Where neither fits, the track stays (the ramp is no better founded).
+/// Only the pixels where `candidates` is true are tested.
+pub fn own_ramp_where_track_fails(
+    stack: &CaptureStack,
+    tracked: &mut Reconstruction,
+    displacement: ArrayView4<f32>,
+    opts: &TrackedOptions,
+    sigma: f64,
+    candidates: &Array2<bool>,
+) -> Result<usize> {
+    if !(sigma.is_finite() && sigma > 0.0) {
+        return Err(Error::param("fit_sigma", format!("{sigma} (must be > 0)")));
+    }
+    let (rows, cols) = tracked.image_dv.dim();
+    if (rows, cols) != (stack.rows(), stack.cols())
+        || candidates.dim() != (rows, cols)
+        || displacement.dim() != (stack.captures(), rows, cols, 2)
+    {
+        return Err(Error::param(
+            "tracked",
+            format!(
+                "reconstruction of {rows}x{cols}, candidate mask of {:?} and displacement of {:?}: the stack needs {}x{} and {:?}",
+                candidates.dim(),
+                displacement.dim(),
+                stack.rows(),
+                stack.cols(),
+                (stack.captures(), rows, cols, 2)
+            ),
+        ));
+    }
+    let (Some(chi2), Some(dof)) = (&tracked.chi2, &tracked.dof) else {
+        return Ok(0);
+    };
+    let inputs = TrackInputs::new(stack);
+    let replaced: Vec<((usize, usize), TrackOutput)> = (0..rows)
+        .into_par_iter()
+        .flat_map_iter(|r| {
+            let mut scratch = TrackScratch::new(inputs.captures);
+            let mut out = Vec::new();
+            for c in 0..cols {
+                let (x, d) = (f64::from(chi2[[r, c]]), usize::from(dof[[r, c]]));
+                if !candidates[[r, c]]
+                    || tracked.kept_reads[[r, c]] == 0
+                    || fit_is_plausible(x, d, sigma)
+                {
+                    continue;
+                }
+                // the test again, with the nearest-pixel offsets' error
+                let along = |k: usize| {
+                    (
+                        displacement[[k - 1, r, c, 0]],
+                        displacement[[k - 1, r, c, 1]],
+                    )
+                };
+                let st = inputs.track(r, c, along, opts, &mut scratch);
+                let grad = image_gradient_e(&tracked.image_dv, r, c, inputs.out_scale);
+                let used = if opts.jump_sigma.is_some() {
+                    &mut scratch.kept
+                } else {
+                    &mut scratch.samples
+                };
+                for s in used.iter_mut() {
+                    let e =
+                        f64::from(s.offset_px[0]) * grad[0] + f64::from(s.offset_px[1]) * grad[1];
+                    s.position_var_e2 = e * e;
+                }
+                let tolerant = sweep(used, shot_var_e2(st.mean(), &inputs.noise), &inputs.noise);
+                if st.len > 0 && fit_is_plausible(tolerant.chi2(), st.len - 1, sigma) {
+                    continue;
+                }
+                let ramp = inputs.track(r, c, |_| (0.0, 0.0), opts, &mut scratch);
+                if ramp.len > 0 && fit_is_plausible(ramp.chi2(), ramp.len - 1, sigma) {
+                    out.push(((r, c), inputs.output(&ramp)));
+                }
+            }
+            out
+        })
+        .collect();
+    for (at, o) in &replaced {
+        tracked.image_dv[*at] = o.image_dv;
+        tracked.kept_reads[*at] = o.kept;
+        if let Some(v) = tracked.variance_dv2.as_mut() {
+            v[*at] = o.variance_dv2;
+        }
+        if let Some(x) = tracked.chi2.as_mut() {
+            x[*at] = o.chi2;
+        }
+        if let Some(d) = tracked.dof.as_mut() {
+            d[*at] = o.dof;
+        }
+    }
+    Ok(replaced.len())
 }
 
 /// When [`prefer_static_where_consistent`] keeps a pixel's own ramp instead
@@ -669,6 +916,7 @@ fn make_sample(
     if !(pr.is_finite() && pc.is_finite()) {
         return None;
     }
+    let (point_r, point_c) = (pr, pc);
     let (pr, pc) = match sampling {
         Sampling::Nearest => (pr.round(), pc.round()),
         Sampling::Bilinear => (pr, pc),
@@ -721,6 +969,8 @@ fn make_sample(
         taps,
         n_taps,
         w2,
+        offset_px: [pr - point_r, pc - point_c],
+        position_var_e2: 0.0,
     })
 }
 
@@ -1117,6 +1367,111 @@ mod tests {
             "no jump: {one_dropped} of the tracks lose a sample, {ended} of {cols} end early"
         );
         assert!(ended <= 5, "{ended} tracks ended without a jump");
+    }
+
+    #[test]
+    fn correct_tracks_fail_their_fit_as_rarely_as_the_chi_square_says() {
+        // Static pixels along their own (correct) tracks: chi2 is
+        // chi-square on `dof` degrees of freedom, so its mean over 20000
+        // pixels is `dof` to within sqrt(2 dof / 20000) = 0.039 per unit of
+        // `dof` at 15 (5 sd: 0.03 in chi2 / dof; the jump test's lone drops
+        // lower it a little). Past the 4-sigma bound (36.9 at 15 dof) the
+        // exact tail is 1.0e-3: 20.6 expected, sd 4.5; at most 21 + 5 sd.
+        let cols = 20000;
+        let rec = static_row_with_jump_test(cols, 12, |c, _| 200.0 + (c % 5) as f64 * 300.0);
+        let (chi2, dof) = (rec.chi2.as_ref().unwrap(), rec.dof.as_ref().unwrap());
+        let ratio: f64 = chi2
+            .iter()
+            .zip(dof.iter())
+            .map(|(&x, &d)| f64::from(x) / f64::from(d.max(1)))
+            .sum::<f64>()
+            / cols as f64;
+        let failed = chi2
+            .iter()
+            .zip(dof.iter())
+            .filter(|&(&x, &d)| !fit_is_plausible(f64::from(x), usize::from(d), 4.0))
+            .count();
+        eprintln!("mean chi2 / dof {ratio:.4}, {failed} of {cols} implausible");
+        assert!((ratio - 1.0).abs() < 0.03, "mean chi2 / dof {ratio}");
+        assert!(failed <= 44, "{failed} correct tracks fail their fit");
+    }
+
+    #[test]
+    fn a_wandering_track_gives_way_to_the_pixels_own_ramp() {
+        // A static scene of columns alternating 400 / 800 e- per capture,
+        // and a wrong track that steps one column right at every other
+        // capture: its samples alternate between the two, each within the
+        // jump test's 4 sigma of the running mean (about 2.3 sigma: per
+        // sample sd sqrt(800 + 2 * 3600) = 89 e- or less), so the track
+        // survives it, but its chi2 (about 16 * 2.3^2 above its dof) does
+        // not. The fallback must take the pixels' own ramps for nearly all
+        // of them (a few wandering tracks drop the samples of the other
+        // column as lone outliers and fit), and those are right: unbiased
+        // (mean error within 5 standard errors) and with the variance they
+        // report (mean z^2 within 5 sd of 1, sd sqrt(2 / n)).
+        let cols = 4000;
+        let meta = StackMeta::electrons(ReadMode::Nondestructive, 0.01, 60.0);
+        let mu = |c: usize| if c % 2 == 0 { 400.0 } else { 800.0 };
+        let data = crate::estimate::testutil::make_stack(1, cols, 16, &meta, 21, |_, c, _| mu(c));
+        let stack = CaptureStack::new(data, meta).unwrap();
+        let wander =
+            Array4::from_shape_fn(
+                (16, 1, cols, 2),
+                |(k, _, _, a)| {
+                    if a == 1 { (k % 2) as f32 } else { 0.0 }
+                },
+            );
+        let opts = TrackedOptions {
+            jump_sigma: Some(4.0),
+            ..TrackedOptions::default()
+        };
+        let mut rec = reconstruct_tracked(&stack, wander.view(), &opts, &NoProgress).unwrap();
+        let before = rec.clone();
+        let everywhere = Array2::from_elem((1, cols), true);
+        let replaced =
+            own_ramp_where_track_fails(&stack, &mut rec, wander.view(), &opts, 4.0, &everywhere)
+                .unwrap();
+        // (mean error, its standard error, mean z^2) over the pixels the
+        // fallback replaced, before and after it
+        let score = |r: &Reconstruction| {
+            let (mut err, mut z2) = (Vec::new(), 0.0);
+            for c in 0..cols {
+                if rec.image_dv[[0, c]] == before.image_dv[[0, c]] {
+                    continue;
+                }
+                let e = f64::from(r.image_dv[[0, c]]) - 16.0 * mu(c);
+                z2 += e * e / f64::from(r.variance_dv2.as_ref().unwrap()[[0, c]]);
+                err.push(e);
+            }
+            let n = err.len() as f64;
+            let (m, var) = crate::estimate::testutil::mean_var(&err);
+            (m, (var / n).sqrt(), z2 / n)
+        };
+        let ((m0, _, z0), (m, se, z2)) = (score(&before), score(&rec));
+        eprintln!(
+            "replaced {replaced} of {cols}; along the wandering tracks mean error {m0:.1} e-, \
+             mean z^2 {z0:.2}; own ramps {m:.2} e- (se {se:.2}), {z2:.3}"
+        );
+        let n = replaced as f64;
+        assert!(n > 0.9 * cols as f64, "replaced {replaced}");
+        assert!(
+            z0 > 4.0,
+            "the wandering tracks were not wrong: mean z^2 {z0}"
+        );
+        assert!(m.abs() < 5.0 * se, "mean error {m} (se {se})");
+        assert!((z2 - 1.0).abs() < 5.0 * (2.0 / n).sqrt(), "mean z^2 {z2}");
+        // every track left that fails its fit has an own ramp that fails too
+        let mut again = rec.clone();
+        assert_eq!(
+            own_ramp_where_track_fails(&stack, &mut again, wander.view(), &opts, 4.0, &everywhere)
+                .unwrap(),
+            0
+        );
+        // a bad threshold is a typed error
+        assert!(
+            own_ramp_where_track_fails(&stack, &mut rec, wander.view(), &opts, 0.0, &everywhere)
+                .is_err()
+        );
     }
 
     #[test]

@@ -61,12 +61,14 @@ pub(crate) struct LocalSettings {
 }
 
 /// The residual field per group, `(drow, dcol)` planes in capture-1
-/// coordinates, and which pixels use a local vector.
+/// coordinates, which pixels use a local vector, and whose: the tile whose
+/// trajectory each pixel follows (`None`: the global model).
 #[derive(Debug, Clone)]
 pub(crate) struct LocalField {
     pub drow: Vec<Plane>,
     pub dcol: Vec<Plane>,
     pub mask: Vec<bool>,
+    pub picks: Vec<Option<usize>>,
 }
 
 struct Ctx<'a> {
@@ -888,6 +890,7 @@ pub(crate) fn estimate(
         drow: vec![Plane::filled(rows, cols, 0.0); groups],
         dcol: vec![Plane::filled(rows, cols, 0.0); groups],
         mask: vec![false; rows * cols],
+        picks: vec![None; rows * cols],
     };
     if groups < 2 {
         return zero_field();
@@ -1011,6 +1014,7 @@ pub(crate) fn estimate(
             dof,
         );
         for (i, p) in picks.iter().enumerate() {
+            next.picks[i] = *p;
             if let Some(t) = *p {
                 next.mask[i] = true;
                 for j in 0..groups {

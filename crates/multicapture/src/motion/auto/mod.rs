@@ -834,6 +834,9 @@ pub fn estimate_motion(
                 }
             }
         });
+    if let Some(f) = &local_field {
+        whole_pixel_captures(&data, &mut displacement, &f.picks, opts.huber_k);
+    }
     let local_mask = match &local_field {
         Some(f) => Array2::from_shape_vec((rows, cols), f.mask.clone())
             .map_err(|e| Error::InvalidStack(format!("internal shape error: {e}")))?,
@@ -848,6 +851,194 @@ pub fn estimate_motion(
         local_group: lgroup,
         tile_px: tile,
     })
+}
+
+/// A position within this distance (pixels, per axis) of a whole pixel is
+/// settled for [`whole_pixel_captures`]: the smooth local trajectory is
+/// within a few hundredths of a pixel per capture of a motion's rate, so
+/// its nearest pixel is the point's there; nearer half a pixel it is not.
+const SETTLED_PX: f64 = 0.25;
+
+/// A candidate of [`whole_pixel_captures`] replaces the nearest pixel when
+/// its summed loss is lower by this many standard deviations of a
+/// chi-square of the points judged (`s sqrt(2 n)`; differences of that
+/// size arise from the noise where the two are equally good, e.g. on
+/// flat content) and leaves at most half of the nearest pixel's excess over
+/// `n`: a point truly a pixel off loses its misfit at the right pixel, up
+/// to what the template's own errors leave, while a motion between pixels
+/// (blurred within the capture) or a trajectory off its tile's points
+/// leaves both candidates far off.
+const WHOLE_PIXEL_SIGMA: f64 = 4.0;
+
+/// Per tile that pixels follow (`picks`, see `local`) and capture: whether
+/// the tile's points sit at the second-nearest whole pixel instead of the
+/// nearest one to their position, on the axes where that position is not
+/// settled ([`SETTLED_PX`]); where the capture's own increments say so,
+/// those axes of `displacement` move to that pixel.
+///
+/// The local trajectories are fitted to four group means and are smooth in
+/// time, but a motion sampled once per capture (the paper's model: the
+/// scene stands still during each capture, at whole-pixel positions) steps
+/// by whole pixels; where the smooth path passes near half a pixel the
+/// nearest pixel to it is a coin flip (measured on `reproduce motion`'s
+/// object, whose path `round(0.625 k)` has exact ties at captures 5 and 13:
+/// a rate 1-3% low put every object pixel one column off there, and on a
+/// path of 0.5 px per capture in rows a rate 1.5% low put it one row off at
+/// every other capture). The tracked estimator reads the nearest pixel, so
+/// the choice is the one it needs. Each point's template is its mean
+/// increment over the captures where its position is settled (at least
+/// two; nearest pixels); per capture the candidates (nearest or second
+/// nearest on each unsettled axis) are scored by the robust squared
+/// residual of the capture's increment at the candidate pixel against the
+/// template, summed over the tile's points, and the least wins (the
+/// nearest wins ties). A template that took every capture at its nearest
+/// pixel would hold the wrong pixel wherever the path is off, and judge in
+/// favour of both. A continuous motion whose path is near half a pixel has
+/// the two about equally far: either serves.
+fn whole_pixel_captures(
+    data: &Prepared,
+    displacement: &mut Array4<f32>,
+    picks: &[Option<usize>],
+    huber_k: f64,
+) {
+    let (n, rows, cols) = (data.n, data.rows, data.cols);
+    let tiles = picks.iter().flatten().max().map_or(0, |&t| t + 1);
+    let mut members: Vec<Vec<usize>> = vec![Vec::new(); tiles];
+    for (i, p) in picks.iter().enumerate() {
+        if let Some(t) = *p {
+            members[t].push(i);
+        }
+    }
+    let read_var = data.group_read_var(1);
+    let disp = &*displacement;
+    // the increment of capture index `k` (0-based) at whole pixel `(r, c)`
+    let increment = |k: usize, r: f64, c: f64| -> Option<f64> {
+        // (NaN, off the sensor, fails this too)
+        if !(r >= 0.0 && c >= 0.0 && r < rows as f64 && c < cols as f64) {
+            return None;
+        }
+        let (r, c) = (r as usize, c as usize);
+        let x = f64::from(data.q[k + 1].at(r, c) - data.q[k].at(r, c));
+        x.is_finite().then_some(x)
+    };
+    let position = |k: usize, i: usize| -> (f64, f64) {
+        let (r, c) = (i / cols, i % cols);
+        (
+            r as f64 + f64::from(disp[[k, r, c, 0]]),
+            c as f64 + f64::from(disp[[k, r, c, 1]]),
+        )
+    };
+    let settled = |x: f64| (x - x.round()).abs() <= SETTLED_PX;
+    // the second-nearest whole coordinate to `x`
+    let second = |x: f64| {
+        let near = x.round();
+        if x >= near { near + 1.0 } else { near - 1.0 }
+    };
+    // the candidate coordinate of `x`: the second-nearest where `moves` and
+    // `x` is not settled, else the nearest
+    let candidate = |x: f64, moves: bool| {
+        if moves && !settled(x) {
+            second(x)
+        } else {
+            x.round()
+        }
+    };
+    // (capture index, pixel, new displacement) per tile
+    let moves: Vec<Vec<(usize, usize, [f32; 2])>> = members
+        .par_iter()
+        .map(|pixels| {
+            let mut out = Vec::new();
+            // each point's template: mean increment where it is settled
+            let templates: Vec<Option<(f64, usize)>> = pixels
+                .iter()
+                .map(|&i| {
+                    let (mut sum, mut sum2, mut count) = (0.0, 0.0, 0usize);
+                    for k in 0..n {
+                        let (pr, pc) = position(k, i);
+                        if settled(pr)
+                            && settled(pc)
+                            && let Some(x) = increment(k, pr.round(), pc.round())
+                        {
+                            sum += x;
+                            sum2 += x * x;
+                            count += 1;
+                        }
+                    }
+                    if count < 2 {
+                        return None;
+                    }
+                    // a point whose settled samples are not one photocurrent
+                    // is not on this trajectory (a pixel of another surface
+                    // that chose the tile): it has no say
+                    let mean = sum / count as f64;
+                    let chi2 = (sum2 - sum * mean).max(0.0) / (mean.max(0.0) + read_var);
+                    let dof = (count - 1) as f64;
+                    (chi2 <= dof + WHOLE_PIXEL_SIGMA * (2.0 * dof).sqrt()).then_some((mean, count))
+                })
+                .collect();
+            for k in 1..n {
+                // loss of (row moves, col moves) as index `row + 2 col`
+                let mut loss = [0.0f64; 4];
+                let mut judged = 0usize;
+                for (&i, template) in pixels.iter().zip(&templates) {
+                    let Some((template, count)) = *template else {
+                        continue;
+                    };
+                    let (pr, pc) = position(k, i);
+                    if settled(pr) && settled(pc) {
+                        continue;
+                    }
+                    let var = (template.max(0.0) + read_var) * (1.0 + 1.0 / count as f64);
+                    let mut terms = [0.0f64; 4];
+                    let mut all = true;
+                    for (j, term) in terms.iter_mut().enumerate() {
+                        let (r, c) = (candidate(pr, j & 1 == 1), candidate(pc, j & 2 == 2));
+                        match increment(k, r, c) {
+                            Some(x) => {
+                                *term =
+                                    global::huber_loss_z2((x - template).powi(2) / var, huber_k);
+                            }
+                            None => all = false,
+                        }
+                    }
+                    // every candidate judged on the same points
+                    if all {
+                        for (l, t) in loss.iter_mut().zip(terms) {
+                            *l += t;
+                        }
+                        judged += 1;
+                    }
+                }
+                let best = (1..4).fold(0, |b, j| if loss[j] < loss[b] { j } else { b });
+                // the move must be significant and explain most of the
+                // nearest pixel's misfit
+                let n = judged as f64;
+                let decisive = loss[0] - loss[best] > WHOLE_PIXEL_SIGMA * (2.0 * n).sqrt()
+                    && loss[best] - n < 0.5 * (loss[0] - n);
+                if best == 0 || !decisive {
+                    continue;
+                }
+                for &i in pixels {
+                    let (r, c) = (i / cols, i % cols);
+                    let (pr, pc) = position(k, i);
+                    let mut d = [disp[[k, r, c, 0]], disp[[k, r, c, 1]]];
+                    if best & 1 == 1 && !settled(pr) {
+                        d[0] = (second(pr) - r as f64) as f32;
+                    }
+                    if best & 2 == 2 && !settled(pc) {
+                        d[1] = (second(pc) - c as f64) as f32;
+                    }
+                    out.push((k, i, d));
+                }
+            }
+            out
+        })
+        .collect();
+    for (k, i, d) in moves.into_iter().flatten() {
+        let (r, c) = (i / cols, i % cols);
+        displacement[[k, r, c, 0]] = d[0];
+        displacement[[k, r, c, 1]] = d[1];
+    }
 }
 
 /// The largest raster stride of the pixels a global registration uses
