@@ -51,10 +51,19 @@ pub const JUMP_SIGMA: f64 = 4.0;
 /// whose local choice of motion took the object's trajectory (in the
 /// motion stage's group means the two are alike there), so that its track
 /// runs over the background ahead and crosses its edges. On `reproduce
-/// motion`'s object case (100x100, seeds 1-3, 9 to 21 pixels of 10000
-/// replaced) auto + blue gained +0.16 / +0.91 / +0.78 dB on dead-leaves,
-/// +0.14 / -0.18 / +0.09 on cameraman and +0.63 / +0.76 / +0.73 on lena
-/// (measured outside the pipeline, on its outputs).
+/// motion`'s object case (100x100, seeds 1-3, with the motion stage's
+/// per-capture whole-pixel choice in place) auto + blue gains +0.20 / +1.52
+/// / +0.84 dB on dead-leaves, +0.52 / +0.44 / +0.24 on cameraman and +0.87
+/// / +0.94 / +0.93 on lena; on the same object moving continuously
+/// (`--substeps 8`, seed 1) +0.15 / +0.18 / +0.41.
+///
+/// Only pixels on local trajectories are tested. On the global model a
+/// track that fails is one read between pixels, and its second test
+/// (samples corrected for their nearest-pixel offsets) is first order
+/// only; tested everywhere, `reproduce motion --seeds 6` moved shake on lena
+/// by -0.18 dB (others +0.0 to +0.46) and `reproduce table1`'s auto + blue
+/// by -0.02 to -0.06 dB (whole-pixel global motion, where the tracks are
+/// right).
 pub const TRACK_FIT_SIGMA: f64 = 4.0;
 
 /// Where the motion comes from.

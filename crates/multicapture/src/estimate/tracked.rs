@@ -153,8 +153,8 @@ struct Sample {
     /// Where the sample was read relative to the point's position, pixels
     /// (the nearest pixel's offset; 0 for bilinear samples).
     offset_px: [f32; 2],
-    /// Variance (electrons^2) that reading the sample away from the point
-    /// adds; 0 except in [`own_ramp_where_track_fails`]'s tolerant test.
+    /// Variance (electrons^2) that correcting the sample for `offset_px`
+    /// adds; 0 except in [`own_ramp_where_track_fails`]'s second test.
     position_var_e2: f64,
 }
 
@@ -598,22 +598,32 @@ impl<'a> TrackInputs<'a> {
     }
 }
 
-/// The gradient `(d/drow, d/dcol)` of `image_dv` at `(r, c)` in electrons
-/// per capture (`image_dv / out_scale`): central differences, one-sided at
-/// the border, 0 across a non-finite neighbour or an axis of one pixel.
-fn image_gradient_e(image_dv: &Array2<f32>, r: usize, c: usize, out_scale: f64) -> [f64; 2] {
-    let (rows, cols) = image_dv.dim();
-    let at = |r: usize, c: usize| f64::from(image_dv[[r, c]]) / out_scale;
-    let diff = |lo: (usize, usize), hi: (usize, usize), span: usize| {
-        let d = (at(hi.0, hi.1) - at(lo.0, lo.1)) / span as f64;
-        if d.is_finite() { d } else { 0.0 }
+/// The gradient `(d/drow, d/dcol)` of a reconstruction at `(r, c)` in
+/// electrons per capture (`image_dv / out_scale`) and the variance of each
+/// component from the estimates' own variances: central differences,
+/// one-sided at the border; 0 (with variance 0) across a non-finite
+/// neighbour or along an axis of one pixel.
+fn image_gradient_e(rec: &Reconstruction, r: usize, c: usize, out_scale: f64) -> [(f64, f64); 2] {
+    let (rows, cols) = rec.image_dv.dim();
+    let at = |p: (usize, usize)| f64::from(rec.image_dv[p]) / out_scale;
+    let var = |p: (usize, usize)| {
+        rec.variance_dv2
+            .as_ref()
+            .map_or(0.0, |v| f64::from(v[p]) / (out_scale * out_scale))
     };
     let along = |i: usize, n: usize, pick: &dyn Fn(usize) -> (usize, usize)| {
         if n < 2 {
-            return 0.0;
+            return (0.0, 0.0);
         }
         let (lo, hi) = (i.saturating_sub(1), (i + 1).min(n - 1));
-        diff(pick(lo), pick(hi), hi - lo)
+        let span = (hi - lo) as f64;
+        let g = (at(pick(hi)) - at(pick(lo))) / span;
+        let v = (var(pick(hi)) + var(pick(lo))) / (span * span);
+        if g.is_finite() && v.is_finite() {
+            (g, v)
+        } else {
+            (0.0, 0.0)
+        }
     };
     [along(r, rows, &|i| (i, c)), along(c, cols, &|j| (r, j))]
 }
@@ -648,13 +658,13 @@ pub fn fit_is_plausible(chi2: f64, dof: usize, sigma: f64) -> bool {
 /// from the point times the image gradient there. Such a track still beats
 /// a ramp that ends at the first edge the motion slides across (measured on
 /// an object moving continuously: 3575 against 22042 squared error over the
-/// 40 object pixels that failed), so the test is run again with that
-/// error's square in every sample's variance (the gradient of `tracked` at
-/// the pixel, central differences: its own noise makes the tolerance a
-/// little larger, i.e. the fallback rarer), and a track that passes it
-/// stays. The gradient at the pixel is the gradient along a correct track
-/// (the texture moves with the point); a track that runs over other
-/// surfaces meets edges that it does not explain.
+/// 40 object pixels that failed), so the test is run again on the samples
+/// less `e . grad` (the gradient of `tracked` at the pixel, central
+/// differences, whose variance from the estimates' own enters each
+/// sample's variance as `e_r^2 var(g_r) + e_c^2 var(g_c)`), and a track that
+/// passes it stays. The gradient at the pixel is the gradient along a
+/// correct track (the texture moves with the point); a track that runs over
+/// other surfaces meets edges that it does not explain.
 ///
 /// Where the track fails, the pixel's own ramp (`(r, c)` at every capture,
 /// with the jump test of `opts`) follows the point seen at capture 1 up to
@@ -706,7 +716,9 @@ pub fn own_ramp_where_track_fails(
                 {
                     continue;
                 }
-                // the test again, with the nearest-pixel offsets' error
+                // the test again on the samples corrected for their
+                // nearest-pixel offsets (first order in the gradient, whose
+                // own noise enters their variance)
                 let along = |k: usize| {
                     (
                         displacement[[k - 1, r, c, 0]],
@@ -714,19 +726,19 @@ pub fn own_ramp_where_track_fails(
                     )
                 };
                 let st = inputs.track(r, c, along, opts, &mut scratch);
-                let grad = image_gradient_e(&tracked.image_dv, r, c, inputs.out_scale);
+                let [(gr, vr), (gc, vc)] = image_gradient_e(tracked, r, c, inputs.out_scale);
                 let used = if opts.jump_sigma.is_some() {
                     &mut scratch.kept
                 } else {
                     &mut scratch.samples
                 };
                 for s in used.iter_mut() {
-                    let e =
-                        f64::from(s.offset_px[0]) * grad[0] + f64::from(s.offset_px[1]) * grad[1];
-                    s.position_var_e2 = e * e;
+                    let (er, ec) = (f64::from(s.offset_px[0]), f64::from(s.offset_px[1]));
+                    s.value_e -= er * gr + ec * gc;
+                    s.position_var_e2 = er * er * vr + ec * ec * vc;
                 }
-                let tolerant = sweep(used, shot_var_e2(st.mean(), &inputs.noise), &inputs.noise);
-                if st.len > 0 && fit_is_plausible(tolerant.chi2(), st.len - 1, sigma) {
+                let corrected = sweep(used, shot_var_e2(st.mean(), &inputs.noise), &inputs.noise);
+                if st.len > 0 && fit_is_plausible(corrected.chi2(), st.len - 1, sigma) {
                     continue;
                 }
                 let ramp = inputs.track(r, c, |_| (0.0, 0.0), opts, &mut scratch);
@@ -1472,6 +1484,52 @@ mod tests {
             own_ramp_where_track_fails(&stack, &mut rec, wander.view(), &opts, 0.0, &everywhere)
                 .is_err()
         );
+    }
+
+    #[test]
+    fn a_track_between_pixels_keeps_its_estimate() {
+        // A sinusoid of period 16 px (2000 +- 1500 e- per capture) sliding
+        // right by 0.3 px per capture, followed by its true (fractional)
+        // tracks: each nearest-pixel sample is read up to half a pixel from
+        // its point, up to 295 e- off on the slopes against a noise of
+        // 90-110 e-, so many tracks fail their fit. What their offsets times
+        // the gradient explain is taken off in the second test, so the
+        // tracks stay: at most 1% of them replaced (a ramp cut at the first
+        // slope it slides down would replace the estimate of every pixel
+        // that fails).
+        let (cols, v) = (4000, 0.3);
+        let meta = StackMeta::electrons(ReadMode::Nondestructive, 0.01, 60.0);
+        let texture = |x: f64| 2000.0 + 1500.0 * (2.0 * std::f64::consts::PI * x / 16.0).sin();
+        let data = crate::estimate::testutil::make_stack(1, cols, 16, &meta, 23, |_, c, k| {
+            texture(c as f64 - v * (k - 1) as f64)
+        });
+        let stack = CaptureStack::new(data, meta).unwrap();
+        let along = Array4::from_shape_fn((16, 1, cols, 2), |(k, _, _, a)| {
+            if a == 1 { (v * k as f64) as f32 } else { 0.0 }
+        });
+        let opts = TrackedOptions {
+            jump_sigma: Some(4.0),
+            ..TrackedOptions::default()
+        };
+        let mut rec = reconstruct_tracked(&stack, along.view(), &opts, &NoProgress).unwrap();
+        // the tracks that stay on the sensor
+        let inside = Array2::from_shape_fn((1, cols), |(_, c)| c + 6 < cols);
+        let failing = {
+            let (chi2, dof) = (rec.chi2.as_ref().unwrap(), rec.dof.as_ref().unwrap());
+            (0..cols)
+                .filter(|&c| {
+                    inside[[0, c]]
+                        && !fit_is_plausible(f64::from(chi2[[0, c]]), usize::from(dof[[0, c]]), 4.0)
+                })
+                .count()
+        };
+        let replaced =
+            own_ramp_where_track_fails(&stack, &mut rec, along.view(), &opts, 4.0, &inside)
+                .unwrap();
+        let n = inside.iter().filter(|&&x| x).count();
+        eprintln!("{failing} of {n} sliding tracks fail their fit, {replaced} replaced");
+        assert!(failing as f64 > 0.1 * n as f64, "only {failing} fail");
+        assert!((replaced as f64) < 0.01 * n as f64, "{replaced} replaced");
     }
 
     #[test]

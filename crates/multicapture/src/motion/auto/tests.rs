@@ -510,10 +510,73 @@ fn moving_object_over_static_background() {
     // references in every pass, 0.41. With tiles in capture-1 coordinates,
     // smooth (constant-velocity) tile trajectories, the per-pixel choice by
     // the consistency along each candidate's own trajectory and no read
-    // shared between local groups, 0.66. The assertion guards against
-    // regressions.
+    // shared between local groups, 0.66 (object EPE 0.57; with the
+    // per-capture whole-pixel choice 0.66 and 0.63: this object moves
+    // between pixels, interpolated, where the choice mostly keeps the
+    // nearest pixel). The assertion guards against regressions.
     assert!(frac > 0.6, "only {frac} of the object's pixels correct");
     assert!(obj_e < 1.0, "object EPE {obj_e}");
+}
+
+/// The share of the object's pixels whose field, read at the nearest pixel
+/// as the tracked estimator reads it, lands on the truth's pixel at every
+/// capture.
+fn whole_pixel_hits(est: &AutoMotion, syn: &Synthetic) -> f64 {
+    let mask = syn.object_mask.as_ref().unwrap();
+    let (n, rows, cols, _) = syn.truth.dim();
+    let (mut hits, mut total) = (0, 0);
+    for r in 0..rows {
+        for c in 0..cols {
+            if !mask[r * cols + c] {
+                continue;
+            }
+            total += 1;
+            let all = (0..n).all(|k| {
+                (0..2).all(|a| est.displacement[[k, r, c, a]].round() == syn.truth[[k, r, c, a]])
+            });
+            if all {
+                hits += 1;
+            }
+        }
+    }
+    hits as f64 / total as f64
+}
+
+#[test]
+fn whole_pixel_object_steps_are_read_at_their_pixels() {
+    // The paper's model of motion: the object stands still during each
+    // capture at a whole-pixel position, `round(k * rate)` per axis (here
+    // 0.5 px down and 0.625 px left per capture, ties away from zero at
+    // every other row step and at captures 5 and 13 in columns). A smooth
+    // trajectory whose rate is a percent off puts the nearest pixel on the
+    // wrong side of every tie; the per-capture choice must find the
+    // object's pixels. Measured (seed 15): 0.75 of the object's pixels on
+    // their truth pixel at every capture with the choice, none without it.
+    let scene = smooth_texture(SIZE + 2 * MARGIN, SIZE + 2 * MARGIN, 16);
+    let object = sharp_texture(SIZE + 2 * MARGIN, SIZE + 2 * MARGIN, 17);
+    let offsets: Vec<[f64; 2]> = (0..N)
+        .map(|k| [(0.5 * k as f64).round(), (-0.625 * k as f64).round()])
+        .collect();
+    let motion = Motion::Object {
+        background: translations(&[[0.0; 2]; N]),
+        object,
+        r0: 40,
+        c0: 44,
+        size: 32,
+        offsets,
+    };
+    let syn = synthesize(&scene, SIZE, SIZE, N, &motion, 15);
+    let (est, _, _) = run(
+        "whole-pixel object steps",
+        &syn,
+        &AutoMotionOptions::default(),
+    );
+    let hits = whole_pixel_hits(&est, &syn);
+    eprintln!("object pixels on their truth pixel at every capture: {hits:.3}");
+    assert!(
+        hits > 0.6,
+        "only {hits} of the object's pixels read at their pixels"
+    );
 }
 
 #[test]
