@@ -10,7 +10,7 @@
 //! | `--estimator` | motion used | what it is |
 //! |---|---|---|
 //! | `first`, `last`, `liu` | none (per pixel) | single captures; Liu & El Gamal |
-//! | `blue` | none, paper, oracle, auto | the optimal tracked estimator ([`crate::estimate::tracked`]), jump test on ([`JUMP_SIGMA`]) |
+//! | `blue` | none, paper, oracle, auto | the optimal tracked estimator ([`crate::estimate::tracked`]), jump test on ([`JUMP_SIGMA`]); with auto, the pixel's own ramp where a local track fails its fit ([`TRACK_FIT_SIGMA`]) and where the data cannot tell motion from none |
 //! | `paper` | none, paper, oracle | the paper's `qModifier` + (2.2.15), faithful |
 
 use ndarray::{Array3, Array4, ArrayView4};

@@ -77,6 +77,15 @@
 //! (measured: mean standardized error -0.12 +- 0.02 over 40 seeds of a
 //! uniform 1500 e-/capture scene with an 8000 e- well).
 //!
+//! # Tracks that fail their fit
+//!
+//! [`own_ramp_where_track_fails`] (used on the local trajectories of
+//! estimated motion) replaces a track whose goodness of fit is implausible,
+//! also after correcting each sample for its nearest-pixel offset, by the
+//! pixel's own ramp where that fits: a point given a moving object's
+//! trajectory it is not part of runs over other surfaces in stretches too
+//! short for the jump test.
+//!
 //! # Static where the data cannot tell
 //!
 //! [`prefer_static_where_consistent`] (used with estimated motion) keeps a

@@ -46,7 +46,12 @@
 //!    blurred mean that the test reads as local motion), with the read noise
 //!    that differing warps leave in the sum modelled.
 //! 4. **Time**: per-capture motion is interpolated linearly between group
-//!    centres and referred to capture 1, so `displacement[0] = 0`.
+//!    centres and referred to capture 1, so `displacement[0] = 0`. Where a
+//!    local trajectory passes near half a pixel, each capture's own
+//!    increments choose between the two nearest whole pixels
+//!    (`whole_pixel_captures`: a motion sampled once per capture, as in the
+//!    paper's model, steps by whole pixels, and the tracked estimator reads
+//!    the nearest one).
 //!
 //! # Sign convention
 //! As in [`crate::stack`]: the scene point seen at `(r, c)` during capture 1
