@@ -434,7 +434,8 @@ pub fn estimate_motion(
     };
     // The smallest group whose translation bound against `tmpl` meets the
     // target, and the pixel stride of its fits (see `fit_stride`).
-    let choose_group = |tmpl: &Plane, tnoise: NoiseModel| -> (usize, usize) {
+    // (group size, its fits' lattice stride, its translation bound in px)
+    let choose_group = |tmpl: &Plane, tnoise: NoiseModel| -> (usize, usize, f64) {
         let (gr, gc) = tmpl.gradient();
         let max_g = (n / 2).max(1);
         let crb = |g: usize| {
@@ -451,8 +452,8 @@ pub fn estimate_motion(
         (1..=max_g)
             .map(|g| (g, crb(g)))
             .find(|&(_, b)| b <= opts.target_global_px)
-            .map_or((max_g, 1), |(g, b)| {
-                (g, fit_stride(b, opts.target_global_px))
+            .map_or((max_g, 1, f64::INFINITY), |(g, b)| {
+                (g, fit_stride(b, opts.target_global_px), b)
             })
     };
     let levels = opts.pyramid_levels.unwrap_or_else(|| {
@@ -462,6 +463,16 @@ pub fn estimate_motion(
         }
         l
     });
+    // (A first pass on fewer, larger groups would be cheaper, but a group
+    // whose captures straddle a whole-pixel step of a fine periodic texture
+    // averages the texture out, and the fit locks onto an alias: measured on
+    // the paper's checker, rmse 59 instead of 1.5. The smallest group that
+    // meets the target is also the least blurred.)
+    let (first_group, first_stride, first_crb) = match opts.global_group {
+        Some(g) => (g, 1, f64::INFINITY),
+        None => choose_group(&mean_all, static_noise),
+    };
+    let tracked_stride = tracked_start_stride(first_crb, first_stride);
     // One global fit of model `kind`: `passes` template <-> motion
     // iterations from `init` (one warp per group of `groups`); with
     // `regroup`, the group size is chosen again after the first pass.
@@ -549,8 +560,11 @@ pub fn estimate_motion(
                             &groups,
                             &noise,
                             &data,
-                            &settings,
-                            &settings_for(false, stride),
+                            &RegSettings {
+                                pixel_stride: tracked_stride,
+                                ..settings
+                            },
+                            &settings_for(false, tracked_stride),
                             opts.huber_k,
                         )
                     },
@@ -572,6 +586,31 @@ pub fn estimate_motion(
                 if same_basin {
                     fits = tracked;
                 } else {
+                    // the tracked fits on the lattice the comparison is
+                    // made on (a sparser lattice's fits sit a few of its
+                    // standard deviations off the optimum of this one)
+                    let tracked = if tracked_stride > stride {
+                        let t =
+                            compensated_mean(&images, &groups, |j| tracked_warps[j], rows, cols);
+                        let tpyr = template_pyramid(t, 1);
+                        (0..groups.len())
+                            .into_par_iter()
+                            .map(|j| {
+                                global::register(
+                                    &tpyr,
+                                    &images[j],
+                                    noise[j].plus(moving_noise),
+                                    &tracked_warps[j],
+                                    &RegSettings {
+                                        coarsest: 0,
+                                        ..settings
+                                    },
+                                )
+                            })
+                            .collect()
+                    } else {
+                        tracked
+                    };
                     fits = fit_all(
                         &RegSettings {
                             coarsest: 0,
@@ -634,7 +673,7 @@ pub fn estimate_motion(
             // The first template is blurred by the motion itself; with the
             // sharp compensated one a smaller group may meet the target.
             if pass == 1 && regroup {
-                let (g2, stride2) = choose_group(&template, tnoise);
+                let (g2, stride2, _) = choose_group(&template, tnoise);
                 if g2 < groups[0].size() {
                     stride = stride2;
                     let new_groups = make_groups(n, g2);
@@ -662,15 +701,6 @@ pub fn estimate_motion(
             fits,
             template,
         }
-    };
-    // (A first pass on fewer, larger groups would be cheaper, but a group
-    // whose captures straddle a whole-pixel step of a fine periodic texture
-    // averages the texture out, and the fit locks onto an alias: measured on
-    // the paper's checker, rmse 59 instead of 1.5. The smallest group that
-    // meets the target is also the least blurred.)
-    let (first_group, first_stride) = match opts.global_group {
-        Some(g) => (g, 1),
-        None => choose_group(&mean_all, static_noise),
     };
     let first_groups = make_groups(n, first_group);
     let mut chosen: Option<GlobalFit> = None;
@@ -1309,6 +1339,29 @@ fn referred_to_capture_1(warps: &[GlobalModel], centres: &[f64]) -> Vec<GlobalMo
 /// candidates ([`track_groups`]) and the usual start against the tracked
 /// one (`estimate_motion`'s first pass).
 const SAME_BASIN_PX: f64 = 0.25;
+
+/// The precision (pixels) the tracked start of the first global pass is
+/// fitted to: it only has to land in the basin of the refinement passes
+/// that follow, within [`SAME_BASIN_PX`] of their optimum, so a fifth of
+/// that is ample; the refinement passes then fit to the precision target.
+const TRACKED_START_TARGET_PX: f64 = 0.05;
+
+/// The sparsest lattice stride of the tracked start's registrations.
+const MAX_TRACKED_STRIDE: usize = 64;
+
+/// The lattice stride of the tracked start's registrations for groups
+/// whose translation bound over all pixels is `crb_px` and whose fits use
+/// stride `stride`: as in [`fit_stride`], the largest that keeps the bound
+/// within [`TRACKED_START_TARGET_PX`]` / sqrt(2)`, never denser than
+/// `stride` (the group-to-group registrations were a third of the motion
+/// stage's time on a 256x256x16 stack at the fits' own stride).
+fn tracked_start_stride(crb_px: f64, stride: usize) -> usize {
+    if !(crb_px > 0.0 && crb_px.is_finite()) {
+        return stride;
+    }
+    let k = 0.5 * (TRACKED_START_TARGET_PX / crb_px).powi(2);
+    (k.floor() as usize).clamp(stride, MAX_TRACKED_STRIDE.max(stride))
+}
 
 /// The robust (Huber) loss of one group mean `img` against `template` seen
 /// through `warp` (template coordinates to image coordinates), noise models

@@ -888,3 +888,15 @@ fn warps_referred_to_capture_1_put_capture_1_at_the_identity() {
     let (r3, c3) = referred[3].displacement(10.0, 20.0);
     assert!((r3 - r0 - 0.3 * 12.0).abs() < 1e-9 && (c3 - c0 + 0.5 * 12.0).abs() < 1e-9);
 }
+
+#[test]
+fn tracked_start_lattice_is_as_sparse_as_its_basin_allows() {
+    // a bound of 0.005 px over all pixels: 0.5 (0.05 / 0.005)^2 = 50
+    assert_eq!(super::tracked_start_stride(0.005, 4), 50);
+    // never denser than the fits' own lattice, never sparser than the cap
+    assert_eq!(super::tracked_start_stride(0.04, 4), 4);
+    assert_eq!(super::tracked_start_stride(1e-4, 4), 64);
+    // no bound (the target was not met): the fits' own lattice
+    assert_eq!(super::tracked_start_stride(f64::INFINITY, 1), 1);
+    assert_eq!(super::tracked_start_stride(0.0, 3), 3);
+}
