@@ -394,6 +394,7 @@ fn shot_var_e2(mu_e: f64, noise: &TrackNoise) -> f64 {
 /// new pilot is taken on them; then [`BLUE_PASSES`]` - 1` re-weighted sweeps
 /// of the kept samples with the shot variance from the previous pass, as the per-pixel estimator does (see
 /// [`crate::estimate::ramp`] for the bias study behind this).
+#[inline(always)] // per pixel: inlined, as it was before it had two callers
 fn estimate_track(
     samples: &[Sample],
     noise: &TrackNoise,
@@ -926,6 +927,7 @@ impl<'a> Wells<'a> {
 
 /// The sample of capture `k` for a point at fractional position `(pr, pc)`:
 /// `None` where any covered pixel is off the sensor or saturated.
+#[inline(always)] // per sample of every track: inlined, as it was before it had two callers
 fn make_sample(
     wells: &Wells,
     k: usize,

@@ -451,25 +451,43 @@ fn random_walk_shake() {
     assert!(e < 0.05 && e < z / 10.0, "EPE {e}");
 }
 
+/// A sharp 32 x 32 object (texture seed `seeds.1`) at `at` in capture 1,
+/// offset by `offsets[k]` in capture `k + 1`, over a static smooth
+/// background (texture seed `seeds.0`); noise seed `seed`.
+fn object_over_static_background(
+    seeds: (u64, u64),
+    at: (usize, usize),
+    offsets: Vec<[f64; 2]>,
+    seed: u64,
+) -> Synthetic {
+    let side = SIZE + 2 * MARGIN;
+    let motion = Motion::Object {
+        background: translations(&[[0.0; 2]; N]),
+        object: sharp_texture(side, side, seeds.1),
+        r0: at.0,
+        c0: at.1,
+        size: 32,
+        offsets,
+    };
+    synthesize(
+        &smooth_texture(side, side, seeds.0),
+        SIZE,
+        SIZE,
+        N,
+        &motion,
+        seed,
+    )
+}
+
 #[test]
 fn moving_object_over_static_background() {
-    let scene = smooth_texture(SIZE + 2 * MARGIN, SIZE + 2 * MARGIN, 12);
-    let object = sharp_texture(SIZE + 2 * MARGIN, SIZE + 2 * MARGIN, 13);
     let offsets: Vec<[f64; 2]> = (0..N)
         .map(|k| {
             let t = k as f64 / (N - 1) as f64;
             [4.0 * t, -3.0 * t]
         })
         .collect();
-    let motion = Motion::Object {
-        background: translations(&[[0.0; 2]; N]),
-        object,
-        r0: 40,
-        c0: 40,
-        size: 32,
-        offsets,
-    };
-    let syn = synthesize(&scene, SIZE, SIZE, N, &motion, 14);
+    let syn = object_over_static_background((12, 13), (40, 40), offsets, 14);
     let (est, e, _) = run(
         "moving square 4,-3 (static background)",
         &syn,
@@ -552,20 +570,10 @@ fn whole_pixel_object_steps_are_read_at_their_pixels() {
     // wrong side of every tie; the per-capture choice must find the
     // object's pixels. Measured (seed 15): 0.75 of the object's pixels on
     // their truth pixel at every capture with the choice, none without it.
-    let scene = smooth_texture(SIZE + 2 * MARGIN, SIZE + 2 * MARGIN, 16);
-    let object = sharp_texture(SIZE + 2 * MARGIN, SIZE + 2 * MARGIN, 17);
     let offsets: Vec<[f64; 2]> = (0..N)
         .map(|k| [(0.5 * k as f64).round(), (-0.625 * k as f64).round()])
         .collect();
-    let motion = Motion::Object {
-        background: translations(&[[0.0; 2]; N]),
-        object,
-        r0: 40,
-        c0: 44,
-        size: 32,
-        offsets,
-    };
-    let syn = synthesize(&scene, SIZE, SIZE, N, &motion, 15);
+    let syn = object_over_static_background((16, 17), (40, 44), offsets, 15);
     let (est, _, _) = run(
         "whole-pixel object steps",
         &syn,
