@@ -1056,6 +1056,9 @@ fn whole_pixel_captures(
                 for &i in pixels {
                     let (r, c) = (i / cols, i % cols);
                     let (pr, pc) = position(k, i);
+                    if !(pr.is_finite() && pc.is_finite()) {
+                        continue;
+                    }
                     let mut d = [disp[[k, r, c, 0]], disp[[k, r, c, 1]]];
                     if best & 1 == 1 && !settled(pr) {
                         d[0] = (second(pr) - r as f64) as f32;
