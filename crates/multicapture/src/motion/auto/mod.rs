@@ -1047,12 +1047,14 @@ fn whole_pixel_captures(
                 let best = (1..4).fold(0, |b, j| if loss[j] < loss[b] { j } else { b });
                 // the move must be significant and explain most of the
                 // nearest pixel's misfit
-                let n = judged as f64;
-                let decisive = loss[0] - loss[best] > WHOLE_PIXEL_SIGMA * (2.0 * n).sqrt()
-                    && loss[best] - n < 0.5 * (loss[0] - n);
+                let points = judged as f64;
+                let decisive = loss[0] - loss[best] > WHOLE_PIXEL_SIGMA * (2.0 * points).sqrt()
+                    && loss[best] - points < 0.5 * (loss[0] - points);
                 if best == 0 || !decisive {
                     continue;
                 }
+                // every point of the tile moves (one trajectory), those
+                // without a say included
                 for &i in pixels {
                     let (r, c) = (i / cols, i % cols);
                     let (pr, pc) = position(k, i);
