@@ -301,7 +301,7 @@ impl TemplateLevel {
     /// Bilinear samples of the template and its two gradients at `(r, c)`
     /// (the same arithmetic as [`Plane::sample`] on each), `None` outside
     /// the level or where any of them is NaN.
-    #[inline]
+    #[inline(always)]
     fn sample(&self, r: f64, c: f64) -> Option<[f32; 3]> {
         let cols = self.cols;
         let (r0, r1, fr) = bilinear_taps(r, self.rows)?;
@@ -655,6 +655,83 @@ fn level_stride(finest: usize, level: usize, pixels: usize) -> usize {
 /// count.
 const GN_BLOCK_ROWS: usize = 16;
 
+/// What one block of [`gauss_newton_step`]'s sums reads: the template
+/// level, the image level, the inverse map, the noise model of the level,
+/// the Huber constant and the lattice stride.
+struct NormalSums<'a> {
+    tl: &'a TemplateLevel,
+    im: &'a Plane,
+    v: &'a Affine,
+    noise: NoiseModel,
+    huber_k: f64,
+    stride: usize,
+}
+
+/// The lower triangle of an `M`-parameter normal matrix and its gradient.
+struct BlockSums<const M: usize> {
+    h: [[f64; M]; M],
+    g: [f64; M],
+}
+
+impl<const M: usize> BlockSums<M> {
+    /// The sums in the leading entries of six-parameter ones.
+    #[allow(clippy::needless_range_loop)] // matrix code reads clearer with indices
+    fn embedded(&self) -> ([[f64; 6]; 6], [f64; 6]) {
+        let mut h = [[0.0f64; 6]; 6];
+        let mut g = [0.0f64; 6];
+        for a in 0..M {
+            g[a] = self.g[a];
+            h[a][..M].copy_from_slice(&self.h[a]);
+        }
+        (h, g)
+    }
+}
+
+impl NormalSums<'_> {
+    /// The IRLS-weighted normal sums `sum w J' J` and `sum w J' e` over the
+    /// lattice pixels of `rows`, for the Jacobian `jac(d/drow, d/dcol, yr,
+    /// yc)` of the template sample in the model's `M` parameters (`yr, yc`:
+    /// the pixel's centred coordinates). Only the lower triangle is summed.
+    #[inline(always)]
+    fn block<const M: usize>(
+        &self,
+        rows: std::ops::Range<usize>,
+        jac: impl Fn(f64, f64, f64, f64) -> [f64; M],
+    ) -> BlockSums<M> {
+        let (tl, im, v) = (self.tl, self.im, self.v);
+        let (cr, cc) = tl.centre;
+        let mut h = [[0.0f64; M]; M];
+        let mut g = [0.0f64; M];
+        for r in rows {
+            let yr = r as f64 - cr;
+            for c in lattice_columns(r, self.stride, im.cols) {
+                let x = im.data[r * im.cols + c];
+                if x.is_nan() {
+                    continue;
+                }
+                // (through `i64`: one instruction on baseline x86-64)
+                let yc = c as i64 as f64 - cc;
+                let (tr, tc) = v.apply(yr, yc);
+                let Some([t, gr, gc]) = tl.sample(tr + cr, tc + cc) else {
+                    continue;
+                };
+                let e = f64::from(x - t);
+                let inv_var = 1.0 / self.noise.variance(t, 0);
+                let wt = huber_weight_z2(e * e * inv_var, self.huber_k) * inv_var;
+                let j = jac(f64::from(gr), f64::from(gc), yr, yc);
+                for a in 0..M {
+                    let wa = wt * j[a];
+                    g[a] += wa * e;
+                    for b in 0..=a {
+                        h[a][b] += wa * j[b];
+                    }
+                }
+            }
+        }
+        BlockSums { h, g }
+    }
+}
+
 /// One IRLS Gauss-Newton step for the inverse map `v` (an additive increment
 /// of its parameters, as an [`Affine`] whose `a` holds the linear-part
 /// increment), the undamped normal matrix and the step's squared length in
@@ -669,48 +746,45 @@ fn gauss_newton_step(
     s: &RegSettings,
 ) -> Option<(Affine, [[f64; 6]; 6], f64)> {
     const M: usize = 6;
-    let (cr, cc) = tl.centre;
     let m = s.kind.parameters();
     let stride = level_stride(s.pixel_stride, level, im.rows * im.cols);
-    let block = |b: usize| -> ([[f64; M]; M], [f64; M]) {
-        let mut h = [[0.0f64; M]; M];
-        let mut g = [0.0f64; M];
-        for r in b * GN_BLOCK_ROWS..((b + 1) * GN_BLOCK_ROWS).min(im.rows) {
-            let yr = r as f64 - cr;
-            for c in lattice_columns(r, stride, im.cols) {
-                let x = im.data[r * im.cols + c];
-                if x.is_nan() {
-                    continue;
-                }
-                let yc = c as f64 - cc;
-                let (tr, tc) = v.apply(yr, yc);
-                let Some([t, gr, gc]) = tl.sample(tr + cr, tc + cc) else {
-                    continue;
-                };
-                let e = f64::from(x - t);
-                let inv_var = 1.0 / noise.variance(t, level);
-                let wt = huber_weight_z2(e * e * inv_var, s.huber_k) * inv_var;
-                let (gr, gc) = (f64::from(gr), f64::from(gc));
-                let j: [f64; M] = match s.kind {
-                    GlobalModelKind::Translation => [gr, gc, 0.0, 0.0, 0.0, 0.0],
-                    // rotation generator: dr = -theta * c, dc = theta * r
-                    GlobalModelKind::Euclidean => [gc * yr - gr * yc, gr, gc, 0.0, 0.0, 0.0],
-                    _ => [gr * yr, gr * yc, gr, gc * yr, gc * yc, gc],
-                };
-                for a in 0..m {
-                    let wa = wt * j[a];
-                    g[a] += wa * e;
-                    for b in 0..=a {
-                        h[a][b] += wa * j[b];
-                    }
-                }
-            }
-        }
-        (h, g)
+    // The noise model at this level: scaling by the power of two `4^-l`
+    // is exact, so `alpha_l t + beta_l` has the bits of
+    // `noise.variance(t, level)` with one division fewer per pixel.
+    let level_scale = 1.0 / f64::from(1u32 << (2 * level));
+    let level_noise = NoiseModel {
+        alpha: noise.alpha * level_scale,
+        beta: noise.beta * level_scale,
+    };
+    let sums = NormalSums {
+        tl,
+        im,
+        v,
+        noise: level_noise,
+        huber_k: s.huber_k,
+        stride,
     };
     let blocks: Vec<([[f64; M]; M], [f64; M])> = (0..im.rows.div_ceil(GN_BLOCK_ROWS))
         .into_par_iter()
-        .map(block)
+        .map(|b| {
+            let rows = b * GN_BLOCK_ROWS..((b + 1) * GN_BLOCK_ROWS).min(im.rows);
+            // one loop per model, so that each accumulates only its own
+            // entries, in registers
+            match s.kind {
+                GlobalModelKind::Translation => {
+                    sums.block::<2>(rows, |gr, gc, _, _| [gr, gc]).embedded()
+                }
+                // rotation generator: dr = -theta * c, dc = theta * r
+                GlobalModelKind::Euclidean => sums
+                    .block::<3>(rows, |gr, gc, yr, yc| [gc * yr - gr * yc, gr, gc])
+                    .embedded(),
+                _ => sums
+                    .block::<6>(rows, |gr, gc, yr, yc| {
+                        [gr * yr, gr * yc, gr, gc * yr, gc * yc, gc]
+                    })
+                    .embedded(),
+            }
+        })
         .collect();
     let mut h = [[0.0f64; M]; M];
     let mut g = [0.0f64; M];

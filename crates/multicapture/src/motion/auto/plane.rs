@@ -14,14 +14,19 @@
 /// taps from this, so they all give the same samples to the bit.
 #[inline]
 pub(crate) fn bilinear_taps(x: f64, n: usize) -> Option<(usize, usize, f32)> {
-    if !(x >= 0.0 && x <= n.saturating_sub(1) as f64) {
+    // Signed integers throughout: on baseline x86-64 a conversion between
+    // `f64` and `i64` is one instruction, one with `usize` a dozen (this
+    // lookup is the inner loop of the registration). A plane's size fits
+    // an `i64`; the values are those of the unsigned arithmetic.
+    let last = n.saturating_sub(1) as i64;
+    if !(x >= 0.0 && x <= last as f64) {
         return None;
     }
     // `x >= 0` here, so truncation is the floor (and much cheaper than the
     // `floor` call it replaces on baseline x86-64)
-    let i0 = (x as usize).min(n.saturating_sub(2));
-    let i1 = (i0 + 1).min(n - 1);
-    Some((i0, i1, (x - i0 as f64) as f32))
+    let i0 = (x as i64).min((last - 1).max(0));
+    let i1 = (i0 + 1).min(last);
+    Some((i0 as usize, i1 as usize, (x - i0 as f64) as f32))
 }
 
 /// The four pixels and two weights of a bilinear lookup at one position of
@@ -109,52 +114,71 @@ impl Plane {
     }
 
     /// Central-difference gradients `(d/drow, d/dcol)`, one-sided at the border;
-    /// NaN where a needed neighbour is NaN.
+    /// NaN where a needed neighbour is NaN. (Rows in parallel: every value
+    /// is one difference of two pixels, the same on any thread count.)
     pub fn gradient(&self) -> (Plane, Plane) {
+        use rayon::prelude::*;
         let (rows, cols) = (self.rows, self.cols);
         let mut gr = Plane::filled(rows, cols, f32::NAN);
         let mut gc = Plane::filled(rows, cols, f32::NAN);
-        for r in 0..rows {
-            for c in 0..cols {
-                let i = r * cols + c;
-                gr.data[i] = if rows < 2 {
-                    0.0
-                } else if r == 0 {
-                    self.at(1, c) - self.at(0, c)
-                } else if r == rows - 1 {
-                    self.at(r, c) - self.at(r - 1, c)
-                } else {
-                    0.5 * (self.at(r + 1, c) - self.at(r - 1, c))
-                };
-                gc.data[i] = if cols < 2 {
-                    0.0
-                } else if c == 0 {
-                    self.at(r, 1) - self.at(r, 0)
-                } else if c == cols - 1 {
-                    self.at(r, c) - self.at(r, c - 1)
-                } else {
-                    0.5 * (self.at(r, c + 1) - self.at(r, c - 1))
-                };
-            }
+        if rows == 0 || cols == 0 {
+            return (gr, gc);
         }
+        let row = |r: usize| &self.data[r * cols..(r + 1) * cols];
+        gr.data
+            .par_chunks_mut(cols)
+            .zip(gc.data.par_chunks_mut(cols))
+            .enumerate()
+            .for_each(|(r, (gr_row, gc_row))| {
+                let here = row(r);
+                if rows < 2 {
+                    gr_row.fill(0.0);
+                } else {
+                    // one-sided at the first and last row
+                    let (below, above, half) = if r == 0 {
+                        (row(0), row(1), false)
+                    } else if r == rows - 1 {
+                        (row(r - 1), here, false)
+                    } else {
+                        (row(r - 1), row(r + 1), true)
+                    };
+                    for ((g, &a), &b) in gr_row.iter_mut().zip(above).zip(below) {
+                        *g = if half { 0.5 * (a - b) } else { a - b };
+                    }
+                }
+                if cols < 2 {
+                    gc_row.fill(0.0);
+                } else {
+                    gc_row[0] = here[1] - here[0];
+                    gc_row[cols - 1] = here[cols - 1] - here[cols - 2];
+                    for (g, w) in gc_row[1..cols - 1].iter_mut().zip(here.windows(3)) {
+                        *g = 0.5 * (w[2] - w[0]);
+                    }
+                }
+            });
         (gr, gc)
     }
 
     /// The 2x2 box average (size halved, rounded down). Coarse pixel `i` sits
     /// at fine coordinate `2 i + 0.5`. NaN if any of the four is NaN.
     pub fn downsample(&self) -> Plane {
+        use rayon::prelude::*;
         let rows = (self.rows / 2).max(1);
         let cols = (self.cols / 2).max(1);
         let mut out = Plane::filled(rows, cols, f32::NAN);
-        for r in 0..rows {
-            for c in 0..cols {
-                let (r0, c0) = (2 * r, 2 * c);
+        out.data
+            .par_chunks_mut(cols)
+            .enumerate()
+            .for_each(|(r, out_row)| {
+                let r0 = 2 * r;
                 let r1 = (r0 + 1).min(self.rows - 1);
-                let c1 = (c0 + 1).min(self.cols - 1);
-                out.data[r * cols + c] =
-                    0.25 * (self.at(r0, c0) + self.at(r0, c1) + self.at(r1, c0) + self.at(r1, c1));
-            }
-        }
+                for (c, o) in out_row.iter_mut().enumerate() {
+                    let c0 = 2 * c;
+                    let c1 = (c0 + 1).min(self.cols - 1);
+                    *o = 0.25
+                        * (self.at(r0, c0) + self.at(r0, c1) + self.at(r1, c0) + self.at(r1, c1));
+                }
+            });
         out
     }
 
@@ -256,13 +280,17 @@ impl PulledMean {
 
     /// The mean so far.
     pub fn mean(&self) -> Plane {
+        use rayon::prelude::*;
         let rows = self.sum.len() / self.cols.max(1);
         let mut out = Plane::filled(rows, self.cols, f32::NAN);
-        for (o, (&s, &w)) in out.data.iter_mut().zip(self.sum.iter().zip(&self.weight)) {
-            if w > 0.0 {
-                *o = (s / w) as f32;
-            }
-        }
+        out.data
+            .par_iter_mut()
+            .zip(self.sum.par_iter().zip(&self.weight))
+            .for_each(|(o, (&s, &w))| {
+                if w > 0.0 {
+                    *o = (s / w) as f32;
+                }
+            });
         out
     }
 }
