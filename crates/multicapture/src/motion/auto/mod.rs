@@ -1266,7 +1266,6 @@ fn track_groups(
             0 | 1 => GlobalModel::identity(),
             _ => GlobalModel::lerp(&fits[j - 2].warp, &fits[j - 1].warp, 2.0),
         };
-        let tpyr = template_pyramid(template.clone(), coarse.coarsest + 1);
         let loss = |f: &global::Registration| {
             group_loss(
                 &template,
@@ -1278,42 +1277,52 @@ fn track_groups(
                 fine.pixel_stride,
             )
         };
-        // The coarse-to-fine candidate's coarse levels, beside the
-        // full-resolution one; where the coarse levels end within
-        // `SAME_BASIN_PX` of where the full-resolution fit converged, the
-        // finest level's iterations from there would converge to the same
-        // optimum of the same loss (measured: they did, to the fits' own
-        // dither), so they are not run again, and there is nothing to
-        // compare.
-        let above_finest = RegSettings {
-            finest: 1,
-            ..*coarse
-        };
-        let (coarse_levels, from_fine) = rayon::join(
-            || global::register(&tpyr, &images[j], nm, &init, &above_finest),
-            || global::register(&tpyr, &images[j], nm, &init, fine),
-        );
-        let best = if coarse.coarsest > 0
-            && warp_distance(&coarse_levels.warp, &from_fine.warp, rows, cols) < SAME_BASIN_PX
-        {
+        // The full-resolution fit first (its template's finest level is
+        // the same whether or not coarser ones are built).
+        let finest_template = template_pyramid(template.clone(), 1);
+        let from_fine = global::register(&finest_template, &images[j], nm, &init, fine);
+        // A full-resolution fit that ends within `SAME_BASIN_PX` of its
+        // start (the motion extrapolated from the two groups before) found
+        // the start inside a basin of its loss: the motion went on as it
+        // had. The coarse-to-fine candidate is for a start outside the
+        // basin (the first step from the identity, a jump of a shake, a
+        // whole-pixel step), where the fit has to travel. (A start that
+        // lay in an alias's basin would need the motion to have jumped by
+        // a period of the texture from the extrapolation; measured on the
+        // motion benchmark's stack, every such fit moved under 0.22 px
+        // and the coarse levels ended within 0.12 px of it, so they cost
+        // a third of the motion stage's first pass for nothing.)
+        let travelled = warp_distance(&init, &from_fine.warp, rows, cols) >= SAME_BASIN_PX;
+        let best = if coarse.coarsest == 0 || j == 0 || (j >= 2 && !travelled) {
             from_fine
         } else {
-            // without coarse levels, `coarse_levels` is already the fit of
-            // the finest level
-            let from_coarse = if coarse.coarsest == 0 {
-                coarse_levels
+            let tpyr = template_pyramid(template.clone(), coarse.coarsest + 1);
+            // The coarse-to-fine candidate's coarse levels; where they end
+            // within `SAME_BASIN_PX` of where the full-resolution fit
+            // converged, the finest level's iterations from there would
+            // converge to the same optimum of the same loss (measured:
+            // they did, to the fits' own dither), so they are not run
+            // again, and there is nothing to compare.
+            let above_finest = RegSettings {
+                finest: 1,
+                ..*coarse
+            };
+            let coarse_levels = global::register(&tpyr, &images[j], nm, &init, &above_finest);
+            if warp_distance(&coarse_levels.warp, &from_fine.warp, rows, cols) < SAME_BASIN_PX {
+                from_fine
             } else {
                 let finest_only = RegSettings {
                     coarsest: 0,
                     ..*coarse
                 };
-                global::register(&tpyr, &images[j], nm, &coarse_levels.warp, &finest_only)
-            };
-            // the coarse-to-fine fit wins ties
-            if loss(&from_fine) < loss(&from_coarse) {
-                from_fine
-            } else {
-                from_coarse
+                let from_coarse =
+                    global::register(&tpyr, &images[j], nm, &coarse_levels.warp, &finest_only);
+                // the coarse-to-fine fit wins ties
+                if loss(&from_fine) < loss(&from_coarse) {
+                    from_fine
+                } else {
+                    from_coarse
+                }
             }
         };
         fits.push(best);
