@@ -94,7 +94,7 @@ use crate::error::{Error, Result};
 use crate::progress::Progress;
 use crate::stack::{CaptureStack, ReadMode};
 use global::{NoiseModel, RegSettings, template_pyramid};
-use plane::{Plane, PulledMean, Taps, bilinear_taps};
+use plane::{Plane, PulledMean, Taps, bilinear_taps, round_nonnegative};
 
 /// Settings of [`estimate_motion`]. `None` fields are chosen from the data's SNR.
 #[derive(Debug, Clone, PartialEq)]
@@ -1180,8 +1180,9 @@ fn mask_outlier_tiles(
                     }
                     let var = noise[j].variance(t, 0) + tnoise.variance(t, 0);
                     let z2 = f64::from(x - t).powi(2) / var;
-                    let tile = (tr.round() as usize / OUTLIER_TILE).min(trows - 1) * tcols
-                        + (tc.round() as usize / OUTLIER_TILE).min(tcols - 1);
+                    // (`t` is not NaN, so `tr, tc` lie on the template)
+                    let tile = (round_nonnegative(tr) / OUTLIER_TILE).min(trows - 1) * tcols
+                        + (round_nonnegative(tc) / OUTLIER_TILE).min(tcols - 1);
                     acc[tile].0 += z2;
                     acc[tile].1 += 1;
                 }

@@ -29,6 +29,16 @@ pub(crate) fn bilinear_taps(x: f64, n: usize) -> Option<(usize, usize, f32)> {
     Some((i0 as usize, i1 as usize, (x - i0 as f64) as f32))
 }
 
+/// `x.round() as usize` (ties away from zero) for `0 <= x < 2^52`, without
+/// the `round` call (a library call on baseline x86-64): `x - trunc(x)` is
+/// exact there.
+#[inline]
+pub(crate) fn round_nonnegative(x: f64) -> usize {
+    let whole = x as i64;
+    let up = x - whole as f64 >= 0.5;
+    (whole + i64::from(up)) as usize
+}
+
 /// The four pixels and two weights of a bilinear lookup at one position of
 /// a `rows x cols` plane ([`bilinear_taps`] on each axis).
 #[derive(Debug, Clone, Copy)]
@@ -298,6 +308,27 @@ impl PulledMean {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn nonnegative_rounding_is_the_library_rounding() {
+        // the largest double below `x`
+        let below = |x: f64| f64::from_bits(x.to_bits() - 1);
+        for x in [
+            0.0,
+            below(0.5),
+            0.5,
+            below(1.0),
+            1.5,
+            2.5,
+            below(2.5),
+            7.499_999_999_999_999,
+            1e12 + 0.5,
+            255.49,
+            255.5,
+        ] {
+            assert_eq!(round_nonnegative(x), x.round() as usize, "{x}");
+        }
+    }
 
     #[test]
     fn translated_pull_gives_the_samples_of_the_general_one() {
