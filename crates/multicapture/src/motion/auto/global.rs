@@ -388,13 +388,21 @@ impl NoiseModel {
 #[inline]
 pub(crate) fn huber_weight(z: f64, k: f64) -> f64 {
     let a = z.abs();
-    if a <= k { 1.0 } else { k / a }
+    if a <= k {
+        1.0
+    } else {
+        huber_weight_beyond(a, k)
+    }
 }
 
 /// [`huber_weight`] from `z^2`: the square root only in the tails.
 #[inline]
 pub(crate) fn huber_weight_z2(z2: f64, k: f64) -> f64 {
-    if z2 <= k * k { 1.0 } else { k / z2.sqrt() }
+    if z2 <= k * k {
+        1.0
+    } else {
+        huber_weight_tail(z2, k)
+    }
 }
 
 /// [`huber_loss`] from `z^2`: the square root only in the tails.
@@ -403,8 +411,34 @@ pub(crate) fn huber_loss_z2(z2: f64, k: f64) -> f64 {
     if z2 <= k * k {
         z2
     } else {
-        2.0 * k * z2.sqrt() - k * k
+        huber_loss_tail(z2, k)
     }
+}
+
+// The tails out of line: inlined, the compiler evaluates them on every
+// sample and selects (a square root and a division on the critical path of
+// the registration's loop, which made it twice as slow); as calls they
+// run only for the few samples in the tails.
+
+/// [`huber_weight`] at `|z| = a` beyond `k`.
+#[cold]
+#[inline(never)]
+fn huber_weight_beyond(a: f64, k: f64) -> f64 {
+    k / a
+}
+
+/// [`huber_weight_z2`] beyond `k`.
+#[cold]
+#[inline(never)]
+fn huber_weight_tail(z2: f64, k: f64) -> f64 {
+    k / z2.sqrt()
+}
+
+/// [`huber_loss_z2`] beyond `k`.
+#[cold]
+#[inline(never)]
+fn huber_loss_tail(z2: f64, k: f64) -> f64 {
+    2.0 * k * z2.sqrt() - k * k
 }
 
 /// The Huber loss, scaled to equal `z^2` in the quadratic part (so that sums
