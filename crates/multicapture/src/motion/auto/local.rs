@@ -238,29 +238,36 @@ impl Ctx<'_> {
             let (vr, vc) = (v[0] as isize, v[1] as isize);
             let (comp, vscale) = (&self.comp[j], &self.vscale[j]);
             let (noise, ref_noise) = (self.noise[j], self.ref_noise);
-            for r in rect.r0..rect.r1 {
-                let sr = r as isize - vr;
-                if !(0..rows).contains(&sr) {
-                    continue;
-                }
-                for c in rect.c0..rect.c1 {
-                    let sc = c as isize - vc;
-                    if !(0..cols).contains(&sc) {
+            // the columns whose reference pixel `c - vc` is on the image
+            let c_lo = (rect.c0 as isize).max(vc);
+            let c_hi = (rect.c1 as isize).min(cols + vc);
+            if c_lo < c_hi {
+                let (c_lo, c_hi) = (c_lo as usize, c_hi as usize);
+                let ref_c_lo = (c_lo as isize - vc) as usize;
+                for r in rect.r0..rect.r1 {
+                    let sr = r as isize - vr;
+                    if !(0..rows).contains(&sr) {
                         continue;
                     }
-                    let i = r * comp.cols + c;
-                    let x = comp.data[i];
-                    let t = reference.data[(sr * cols + sc) as usize];
-                    if x.is_nan() || t.is_nan() {
-                        continue;
+                    let at = r * comp.cols;
+                    let ref_at = sr as usize * reference.cols + ref_c_lo;
+                    let xs = &comp.data[at + c_lo..at + c_hi];
+                    let scales = &vscale.data[at + c_lo..at + c_hi];
+                    let ts = &reference.data[ref_at..ref_at + (c_hi - c_lo)];
+                    for ((&x, &scale), &t) in xs.iter().zip(scales).zip(ts) {
+                        if x.is_nan() || t.is_nan() {
+                            continue;
+                        }
+                        let var =
+                            f64::from(scale) * noise.variance(t, 0) + ref_noise.variance(t, 0);
+                        sum += huber_loss(f64::from(x - t) / var.sqrt(), self.huber_k);
+                        n += 1;
+                        // (the terms are not negative: a partial sum past
+                        // the bound stays past it)
+                        if sum > bound {
+                            return f64::INFINITY;
+                        }
                     }
-                    let var =
-                        f64::from(vscale.data[i]) * noise.variance(t, 0) + ref_noise.variance(t, 0);
-                    sum += huber_loss(f64::from(x - t) / var.sqrt(), self.huber_k);
-                    n += 1;
-                }
-                if sum > bound {
-                    return f64::INFINITY;
                 }
             }
         } else {
