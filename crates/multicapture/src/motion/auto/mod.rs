@@ -500,7 +500,7 @@ pub fn estimate_motion(
         let mut coarse = !warm;
         let pyramids = |groups: &[Group]| -> Vec<Vec<Plane>> {
             groups
-                .iter()
+                .par_iter()
                 .map(|g| data.group_mean(g).pyramid(levels))
                 .collect()
         };
@@ -1170,11 +1170,35 @@ fn mask_outlier_tiles(
         .map(|j| {
             let mut acc = vec![(0.0f64, 0usize); trows * tcols];
             let img = &images[j][0];
+            // A translation's samples from taps found once per row and
+            // column (`apply` is then exactly `(r + drow, c + dcol)`: the
+            // same samples to the bit as `Plane::sample` per pixel).
+            let shift = inverses[j].as_translation();
+            let col_taps: Vec<Option<(usize, usize, f32)>> = match shift {
+                Some((_, dcol)) => (0..cols)
+                    .map(|c| bilinear_taps(c as f64 + dcol, cols))
+                    .collect(),
+                None => Vec::new(),
+            };
             for r in 0..rows {
+                let row_taps = shift.map(|(drow, _)| bilinear_taps(r as f64 + drow, rows));
+                if row_taps == Some(None) {
+                    continue;
+                }
                 for c in global::lattice_columns(r, stride, cols) {
                     let x = img.data[r * cols + c];
-                    let (tr, tc) = inverses[j].apply(r as f64, c as f64);
-                    let t = template.sample(tr, tc);
+                    let (tr, tc, t) = match (shift, row_taps) {
+                        (Some((drow, dcol)), Some(Some(rt))) => {
+                            let t = col_taps[c].map_or(f32::NAN, |ct| {
+                                template.sample_at(&Taps::from_axes(rt, ct))
+                            });
+                            (r as f64 + drow, c as f64 + dcol, t)
+                        }
+                        _ => {
+                            let (tr, tc) = inverses[j].apply(r as f64, c as f64);
+                            (tr, tc, template.sample(tr, tc))
+                        }
+                    };
                     if x.is_nan() || t.is_nan() {
                         continue;
                     }
