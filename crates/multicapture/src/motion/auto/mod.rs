@@ -845,8 +845,12 @@ pub fn estimate_motion(
         .for_each(|(k, mut out)| {
             let g = &global[k];
             let (s, w) = time_weights(&lcentres, (k + 1) as f64);
-            for r in 0..rows {
-                for c in 0..cols {
+            // (a fresh standard-layout array: its captures are contiguous)
+            let out = out
+                .as_slice_mut()
+                .unwrap_or_else(|| unreachable!("a new array is contiguous"));
+            for (r, row) in out.chunks_exact_mut(2 * cols.max(1)).enumerate() {
+                for (c, d) in row.chunks_exact_mut(2).enumerate() {
                     let i = r * cols + c;
                     let (mut vr, mut vc) = (0.0, 0.0);
                     if let Some(f) = &local_field
@@ -864,8 +868,8 @@ pub fn estimate_motion(
                         vc = at(s, w, &f.dcol) - at(s1, w1, &f.dcol);
                     }
                     let (pr, pc) = g.apply(r as f64 + vr, c as f64 + vc);
-                    out[[r, c, 0]] = (pr - r as f64) as f32;
-                    out[[r, c, 1]] = (pc - c as f64) as f32;
+                    d[0] = (pr - r as f64) as f32;
+                    d[1] = (pc - c as f64) as f32;
                 }
             }
         });
