@@ -522,8 +522,10 @@ pub(crate) fn register(
         } else {
             s.max_iterations
         };
-        // the previous step's motion of the four corners (pixels of the level)
+        // the previous step's motion of the four corners (pixels of the
+        // level), as applied and as Gauss-Newton gave it
         let mut previous: Option<[(f64, f64); 4]> = None;
+        let mut previous_raw: Option<[(f64, f64); 4]> = None;
         for _ in 0..iterations {
             let Some((mut step, h, step_z2)) = gauss_newton_step(tl, im, level, noise, &v, s)
             else {
@@ -531,15 +533,9 @@ pub(crate) fn register(
             };
             // At most one pixel (of this level) per step: a weakly textured
             // image must not throw the warp far on a noise-driven step.
-            let stride = CORNERS
-                .iter()
-                .map(|&(sr, sc)| {
-                    let (dr, dc) = step.apply(sr * half.0, sc * half.1);
-                    dr.hypot(dc)
-                })
-                .fold(0.0, f64::max);
-            if stride > 1.0 {
-                step = step.scaled(1.0 / stride);
+            let longest = longest_corner_motion(&step, half);
+            if longest > 1.0 {
+                step = step.scaled(1.0 / longest);
             }
             if level == 0 {
                 info = h;
@@ -567,8 +563,38 @@ pub(crate) fn register(
             });
             if reverses {
                 step = step.scaled(0.5);
+            } else if level > 0
+                && let (Some(raw0), Some(applied0)) = (previous_raw, previous)
+            {
+                // A coarse level's template gradients (central differences
+                // of a blurred, near-Nyquist level) misjudge the slope of
+                // its bilinear loss, and the steps over- or undershoot by
+                // a steady factor `kappa` (measured: damped oscillations
+                // and slow monotone ones contracting by 0.6-0.7 per step,
+                // eight steps to the iteration limit): with steps
+                // `q = kappa (x* - x)`, two of them give
+                // `kappa = (q0 - q1) . a0 / |a0|^2` for the step `a0`
+                // applied between, and `q1 / kappa` is the step to `x*`.
+                // (The finest level keeps its plain steps: there the
+                // gradients match and the fit is the estimate.)
+                let (num, den) = (0..4).fold((0.0, 0.0), |(num, den), i| {
+                    let (q0, q1, a) = (raw0[i], corners[i], applied0[i]);
+                    (
+                        num + (q0.0 - q1.0) * a.0 + (q0.1 - q1.1) * a.1,
+                        den + a.0 * a.0 + a.1 * a.1,
+                    )
+                });
+                let kappa = num / den;
+                if (STEP_GAIN_RANGE.0..=STEP_GAIN_RANGE.1).contains(&kappa) {
+                    step = step.scaled(1.0 / kappa);
+                    let longest = longest_corner_motion(&step, half);
+                    if longest > 1.0 {
+                        step = step.scaled(1.0 / longest);
+                    }
+                }
             }
-            previous = Some(corners);
+            previous_raw = Some(corners);
+            previous = Some(CORNERS.map(|(sr, sc)| step.apply(sr * half.0, sc * half.1)));
             let mut next = Affine {
                 a: [
                     [v.a[0][0] + step.a[0][0], v.a[0][1] + step.a[0][1]],
@@ -616,6 +642,24 @@ pub(crate) struct Registration {
     /// Their Fisher information (the undamped Gauss-Newton matrix in noise
     /// units, robust weights included) at the last finest-level iterate.
     pub information: [[f64; 6]; 6],
+}
+
+/// The factors `kappa` by which a coarse level's Gauss-Newton steps may
+/// over- or undershoot for [`register`] to rescale them: up to a fourfold
+/// extrapolation of steady undershoots, and overshoots short of the
+/// two-cycle (`kappa = 2`) that the reversal test closes.
+const STEP_GAIN_RANGE: (f64, f64) = (0.25, 1.9);
+
+/// The largest motion (pixels of the level) that the step `step` gives a
+/// corner of a level of half-size `half`.
+fn longest_corner_motion(step: &Affine, half: (f64, f64)) -> f64 {
+    CORNERS
+        .iter()
+        .map(|&(sr, sc)| {
+            let (dr, dc) = step.apply(sr * half.0, sc * half.1);
+            dr.hypot(dc)
+        })
+        .fold(0.0, f64::max)
 }
 
 /// Gauss-Newton iterations at most on a level coarser than the finest.
