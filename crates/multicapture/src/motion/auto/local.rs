@@ -964,10 +964,13 @@ pub(crate) fn estimate(
         // template, as in the likelihood-ratio test of the later passes.
         let tracked = (pass == 0).then(|| {
             let t = track_tiles(comp, vscale, noise, &rects, tile, tcols, s);
-            let loo = leave_one_out_references(comp, |j, r, c| {
-                let v = t[(r / tile) * tcols + c / tile][j];
-                [v[0].round(), v[1].round()]
-            });
+            // each tile's vectors to whole pixels, once per tile
+            let whole: Vec<Vec<[f64; 2]>> = t
+                .iter()
+                .map(|tv| tv.iter().map(|v| [v[0].round(), v[1].round()]).collect())
+                .collect();
+            let loo =
+                leave_one_out_references(comp, |j, r, c| whole[(r / tile) * tcols + c / tile][j]);
             (t, loo)
         });
         let tracked_ctx = tracked.as_ref().map(|(_, loo)| Ctx {
