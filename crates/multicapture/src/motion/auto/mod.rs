@@ -1252,8 +1252,9 @@ fn mask_outlier_tiles(
 
 /// Registrations of the groups by tracking: group `j` against the
 /// compensated mean of groups `0..j`, from the motion extrapolated from the
-/// two previous groups, coarse to fine and at full resolution only (the one
-/// with the lower loss kept). Group 0 defines the coordinates.
+/// two previous groups, at full resolution, and also coarse to fine where
+/// that fit had to travel from its start (the one with the lower loss
+/// kept). Group 0 defines the coordinates.
 fn track_groups(
     images: &[Vec<Plane>],
     groups: &[Group],
