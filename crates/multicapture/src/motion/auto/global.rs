@@ -416,9 +416,10 @@ pub(crate) fn huber_loss_z2(z2: f64, k: f64) -> f64 {
 }
 
 // The tails out of line: inlined, the compiler evaluates them on every
-// sample and selects (a square root and a division on the critical path of
-// the registration's loop, which made it twice as slow); as calls they
-// run only for the few samples in the tails.
+// sample and selects, which puts a square root and a division on the
+// critical path of the registration's loop (measured: 36 ns per translation
+// sample, 30 out of line); as calls they run only for the few samples in
+// the tails.
 
 /// [`huber_weight`] at `|z| = a` beyond `k`.
 #[cold]

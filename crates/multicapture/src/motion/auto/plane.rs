@@ -145,15 +145,15 @@ impl Plane {
                     gr_row.fill(0.0);
                 } else {
                     // one-sided at the first and last row
-                    let (below, above, half) = if r == 0 {
+                    let (prev, next, central) = if r == 0 {
                         (row(0), row(1), false)
                     } else if r == rows - 1 {
                         (row(r - 1), here, false)
                     } else {
                         (row(r - 1), row(r + 1), true)
                     };
-                    for ((g, &a), &b) in gr_row.iter_mut().zip(above).zip(below) {
-                        *g = if half { 0.5 * (a - b) } else { a - b };
+                    for ((g, &n), &p) in gr_row.iter_mut().zip(next).zip(prev) {
+                        *g = if central { 0.5 * (n - p) } else { n - p };
                     }
                 }
                 if cols < 2 {
