@@ -361,6 +361,47 @@ mod tests {
     }
 
     #[test]
+    fn gradients_are_central_inside_one_sided_at_borders_and_nan_beside_nan() {
+        // the definition, pixel by pixel, on textured planes of several
+        // shapes (single rows and columns included) with a NaN hole
+        for (rows, cols) in [(6, 9), (1, 5), (4, 1), (2, 2), (1, 1)] {
+            let mut p = Plane::filled(rows, cols, 0.0);
+            for (i, x) in p.data.iter_mut().enumerate() {
+                *x = ((i * 7919) % 97) as f32 * 0.41 - 7.0;
+            }
+            if rows * cols > 4 {
+                p.data[rows * cols / 2] = f32::NAN;
+            }
+            let (gr, gc) = p.gradient();
+            let same = |a: f32, b: f32| a == b || (a.is_nan() && b.is_nan());
+            for r in 0..rows {
+                for c in 0..cols {
+                    let want_r = if rows < 2 {
+                        0.0
+                    } else if r == 0 {
+                        p.at(1, c) - p.at(0, c)
+                    } else if r == rows - 1 {
+                        p.at(r, c) - p.at(r - 1, c)
+                    } else {
+                        0.5 * (p.at(r + 1, c) - p.at(r - 1, c))
+                    };
+                    let want_c = if cols < 2 {
+                        0.0
+                    } else if c == 0 {
+                        p.at(r, 1) - p.at(r, 0)
+                    } else if c == cols - 1 {
+                        p.at(r, c) - p.at(r, c - 1)
+                    } else {
+                        0.5 * (p.at(r, c + 1) - p.at(r, c - 1))
+                    };
+                    assert!(same(gr.at(r, c), want_r), "{rows}x{cols} ({r}, {c}) d/drow");
+                    assert!(same(gc.at(r, c), want_c), "{rows}x{cols} ({r}, {c}) d/dcol");
+                }
+            }
+        }
+    }
+
+    #[test]
     fn bilinear_is_exact_on_a_plane_and_nan_outside() {
         let mut p = Plane::filled(5, 7, 0.0);
         for r in 0..5 {
