@@ -1803,31 +1803,43 @@ fn compensated_group_mean(
             .par_chunks_mut(cols)
             .zip(scale.data.par_chunks_mut(cols))
             .enumerate()
-            .for_each_init(Vec::new, |row_taps, (r, (row, srow))| {
-                row_taps.clear();
-                row_taps.extend(shifts.iter().map(|&(dr, _)| {
-                    let x = r as f64 + dr;
-                    (bilinear_taps(x, rows), local::bilinear_axis_factor(x))
-                }));
-                for (c, (o, s)) in row.iter_mut().zip(srow.iter_mut()).enumerate() {
-                    let mut sum = 0.0f64;
-                    let mut factor = 0.0f64;
+            .for_each_init(
+                || (vec![0.0f64; cols], vec![0.0f64; cols]),
+                |(sums, factors), (r, (row, srow))| {
+                    // capture by capture along the row (each pixel's terms
+                    // still added in capture order: the same bits as pixel
+                    // by pixel, with two rows of two planes read at a time)
+                    sums.fill(0.0);
+                    factors.fill(0.0);
                     for (i, k) in captures.clone().enumerate() {
-                        let (rt, rf) = row_taps[i];
-                        let (hi, lo) = match (rt, col_taps[i][c]) {
-                            (Some(rt), Some(ct)) => {
-                                let taps = Taps::from_axes(rt, ct);
-                                (data.q[k].sample_at(&taps), data.q[k - 1].sample_at(&taps))
-                            }
-                            _ => (f32::NAN, f32::NAN),
-                        };
-                        sum += f64::from(hi) - f64::from(lo);
-                        factor += rf * col_factor[i][c];
+                        let (&(_, dr), taps_of_col) = (&shifts[i], &col_taps[i]);
+                        let x = r as f64 + dr;
+                        let (rt, rf) = (bilinear_taps(x, rows), local::bilinear_axis_factor(x));
+                        for (c, (sum, factor)) in
+                            sums.iter_mut().zip(factors.iter_mut()).enumerate()
+                        {
+                            let (hi, lo) = match (rt, taps_of_col[c]) {
+                                (Some(rt), Some(ct)) => {
+                                    let taps = Taps::from_axes(rt, ct);
+                                    (data.q[k].sample_at(&taps), data.q[k - 1].sample_at(&taps))
+                                }
+                                _ => (f32::NAN, f32::NAN),
+                            };
+                            *sum += f64::from(hi) - f64::from(lo);
+                            *factor += rf * col_factor[i][c];
+                        }
                     }
-                    *o = (sum / size) as f32;
-                    *s = (factor / size) as f32;
-                }
-            });
+                    for (((o, s), &sum), &factor) in row
+                        .iter_mut()
+                        .zip(srow.iter_mut())
+                        .zip(sums.iter())
+                        .zip(factors.iter())
+                    {
+                        *o = (sum / size) as f32;
+                        *s = (factor / size) as f32;
+                    }
+                },
+            );
     } else {
         out.data
             .par_chunks_mut(cols)
