@@ -1812,8 +1812,9 @@ fn compensated_group_mean(
                     sums.fill(0.0);
                     factors.fill(0.0);
                     for (i, k) in captures.clone().enumerate() {
-                        let (&(_, dr), taps_of_col) = (&shifts[i], &col_taps[i]);
-                        let x = r as f64 + dr;
+                        let (drow, _) = shifts[i];
+                        let taps_of_col = &col_taps[i];
+                        let x = r as f64 + drow;
                         let (rt, rf) = (bilinear_taps(x, rows), local::bilinear_axis_factor(x));
                         for (c, (sum, factor)) in
                             sums.iter_mut().zip(factors.iter_mut()).enumerate()
