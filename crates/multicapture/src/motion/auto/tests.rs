@@ -908,3 +908,76 @@ fn tracked_start_lattice_is_as_sparse_as_its_basin_allows() {
     assert_eq!(super::tracked_start_stride(f64::INFINITY, 1), 1);
     assert_eq!(super::tracked_start_stride(0.0, 3), 3);
 }
+
+#[test]
+fn outlier_mask_of_translations_is_the_per_pixel_one() {
+    // The per-row/per-column tap path of `mask_outlier_tiles` (every warp a
+    // translation) must flag the tiles the per-pixel path flags. The
+    // per-pixel path is reached with warps whose off-diagonal terms (1e-200)
+    // change no coordinate, only `as_translation`. Shifts are not diagonal,
+    // so that a row and a column taken for each other would show; a bright
+    // patch in two groups makes tiles to flag.
+    let (rows, cols) = (48, 56);
+    let mut template = Plane::filled(rows, cols, 0.0);
+    for r in 0..rows {
+        for c in 0..cols {
+            template.data[r * cols + c] =
+                (500.0 + 300.0 * (0.37 * r as f64).sin() * (0.23 * c as f64).cos()) as f32;
+        }
+    }
+    let shifts = [(0.0, 0.0), (1.25, -2.5), (-0.75, 3.0), (2.5, 0.5)];
+    let images: Vec<Vec<Plane>> = shifts
+        .iter()
+        .enumerate()
+        .map(|(j, &(dr, dc))| {
+            let mut img = Plane::filled(rows, cols, f32::NAN);
+            for r in 0..rows {
+                for c in 0..cols {
+                    let mut v = template.sample(r as f64 - dr, c as f64 - dc);
+                    if j >= 2 && (8..20).contains(&r) && (30..44).contains(&c) {
+                        v += 400.0;
+                    }
+                    img.data[r * cols + c] = v;
+                }
+            }
+            vec![img]
+        })
+        .collect();
+    let noise = vec![
+        NoiseModel {
+            alpha: 1.0,
+            beta: 100.0
+        };
+        shifts.len()
+    ];
+    let tnoise = NoiseModel {
+        alpha: 0.25,
+        beta: 25.0,
+    };
+    let translations: Vec<GlobalModel> = shifts
+        .iter()
+        .map(|&(dr, dc)| GlobalModel::translation(dr, dc))
+        .collect();
+    let general: Vec<GlobalModel> = translations
+        .iter()
+        .map(|w| {
+            let mut m = w.matrix;
+            m[0][1] = 1e-200;
+            m[1][0] = 1e-200;
+            GlobalModel { matrix: m }
+        })
+        .collect();
+    assert!(general.iter().all(|w| w.as_translation().is_none()));
+    for stride in [1, 3] {
+        let fast = mask_outlier_tiles(&template, &images, &noise, tnoise, &translations, stride);
+        let slow = mask_outlier_tiles(&template, &images, &noise, tnoise, &general, stride);
+        let flagged = fast.data.iter().filter(|x| x.is_nan()).count();
+        assert!(flagged > 0, "stride {stride}: the patch flags no tile");
+        for (i, (a, b)) in fast.data.iter().zip(&slow.data).enumerate() {
+            assert!(
+                a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan()),
+                "stride {stride}, pixel {i}: {a} != {b}"
+            );
+        }
+    }
+}
