@@ -91,10 +91,11 @@ use rayon::prelude::*;
 pub use global::{GlobalModel, GlobalModelKind};
 
 use crate::error::{Error, Result};
+use crate::estimate::tracked::fit_is_plausible;
 use crate::progress::Progress;
 use crate::stack::{CaptureStack, ReadMode};
 use global::{NoiseModel, RegSettings, template_pyramid};
-use plane::{Plane, PulledMean, Taps, bilinear_taps, round_nonnegative};
+use plane::{AxisTaps, Plane, PulledMean, Taps, bilinear_taps, round_nonnegative, shifted_taps};
 
 /// Settings of [`estimate_motion`]. `None` fields are chosen from the data's SNR.
 #[derive(Debug, Clone, PartialEq)]
@@ -1011,8 +1012,7 @@ fn whole_pixel_captures(
                     // that chose the tile): it has no say
                     let mean = sum / count as f64;
                     let chi2 = (sum2 - sum * mean).max(0.0) / (mean.max(0.0) + read_var);
-                    let dof = (count - 1) as f64;
-                    (chi2 <= dof + WHOLE_PIXEL_SIGMA * (2.0 * dof).sqrt()).then_some((mean, count))
+                    fit_is_plausible(chi2, count - 1, WHOLE_PIXEL_SIGMA).then_some((mean, count))
                 })
                 .collect();
             for k in 1..n {
@@ -1178,10 +1178,8 @@ fn mask_outlier_tiles(
             // column (`apply` is then exactly `(r + drow, c + dcol)`: the
             // same samples to the bit as `Plane::sample` per pixel).
             let shift = inverses[j].as_translation();
-            let col_taps: Vec<Option<(usize, usize, f32)>> = match shift {
-                Some((_, dcol)) => (0..cols)
-                    .map(|c| bilinear_taps(c as f64 + dcol, cols))
-                    .collect(),
+            let col_taps = match shift {
+                Some((_, dcol)) => shifted_taps(dcol, cols, cols),
                 None => Vec::new(),
             };
             for r in 0..rows {
@@ -1783,13 +1781,9 @@ fn compensated_group_mean(
     if let Some(shifts) = translations {
         // per capture of the group, per column: the taps and the factor's
         // column part
-        let col_taps: Vec<Vec<Option<(usize, usize, f32)>>> = shifts
+        let col_taps: Vec<AxisTaps> = shifts
             .iter()
-            .map(|&(_, dc)| {
-                (0..cols)
-                    .map(|c| bilinear_taps(c as f64 + dc, cols))
-                    .collect()
-            })
+            .map(|&(_, dc)| shifted_taps(dc, cols, cols))
             .collect();
         let col_factor: Vec<Vec<f64>> = shifts
             .iter()

@@ -29,6 +29,18 @@ pub(crate) fn bilinear_taps(x: f64, n: usize) -> Option<(usize, usize, f32)> {
     Some((i0 as usize, i1 as usize, (x - i0 as f64) as f32))
 }
 
+/// The [`bilinear_taps`] of successive positions along one axis.
+pub(crate) type AxisTaps = Vec<Option<(usize, usize, f32)>>;
+
+/// The taps of `i + shift` on an axis of `n` pixels, for `i` in
+/// `0..count`: a translation's taps are the same on every row (or column),
+/// so the row-wise paths find them once per shift.
+pub(crate) fn shifted_taps(shift: f64, count: usize, n: usize) -> AxisTaps {
+    (0..count)
+        .map(|i| bilinear_taps(i as f64 + shift, n))
+        .collect()
+}
+
 /// `x.round() as usize` (ties away from zero) for `0 <= x < 2^52`, without
 /// the `round` call (a library call on baseline x86-64): `x - trunc(x)` is
 /// exact there.
@@ -260,9 +272,7 @@ impl PulledMean {
         let cols = self.cols.max(1);
         let (irows, icols) = (img.rows, img.cols);
         // the column taps are the same on every row
-        let col_taps: Vec<Option<(usize, usize, f32)>> = (0..cols)
-            .map(|c| bilinear_taps(c as f64 + dcol, icols))
-            .collect();
+        let col_taps = shifted_taps(dcol, cols, icols);
         self.sum
             .par_chunks_mut(cols)
             .zip(self.weight.par_chunks_mut(cols))
