@@ -450,6 +450,32 @@ pub(crate) fn huber_loss(z: f64, k: f64) -> f64 {
     if a <= k { a * a } else { 2.0 * k * a - k * k }
 }
 
+/// Mean and variance of [`huber_loss`] of a standard normal residual (the
+/// per-sample moments of a noise-only sum of Huber losses), by Simpson's
+/// rule over `|z| <= 12` (the density beyond is below `1e-31`).
+pub(crate) fn huber_loss_moments(k: f64) -> (f64, f64) {
+    const STEPS: usize = 2400;
+    let h = 12.0 / STEPS as f64;
+    let (mut m1, mut m2) = (0.0, 0.0);
+    for i in 0..=STEPS {
+        let z = i as f64 * h;
+        let w = if i == 0 || i == STEPS {
+            1.0
+        } else if i % 2 == 1 {
+            4.0
+        } else {
+            2.0
+        };
+        // both halves of the symmetric density
+        let density = 2.0 * (-0.5 * z * z).exp() / (2.0 * std::f64::consts::PI).sqrt();
+        let l = huber_loss(z, k);
+        m1 += w * density * l;
+        m2 += w * density * l * l;
+    }
+    let (m1, m2) = (m1 * h / 3.0, m2 * h / 3.0);
+    (m1, m2 - m1 * m1)
+}
+
 /// Settings of one registration.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct RegSettings {
@@ -950,6 +976,37 @@ pub(crate) fn solve<const M: usize>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn huber_loss_moments_are_those_of_normal_samples() {
+        use rand::SeedableRng;
+        use rand_distr::{Distribution, StandardNormal};
+        // k large: the chi-square with one degree of freedom, mean 1 and
+        // variance 2, to the integration's precision
+        let (m, v) = huber_loss_moments(50.0);
+        assert!((m - 1.0).abs() < 1e-9 && (v - 2.0).abs() < 1e-9, "{m} {v}");
+        // k = 2.5 against 10^6 samples: the sample mean's standard error is
+        // sqrt(v / n) < 1.5e-3, the sample variance's below sqrt(m4 / n)
+        // < 0.01 (fourth moment of the loss below that of z^2, 105); 5 of
+        // each
+        let k = 2.5;
+        let (m, v) = huber_loss_moments(k);
+        let mut rng = rand::rngs::StdRng::seed_from_u64(7);
+        let n = 1_000_000;
+        let (mut s1, mut s2) = (0.0, 0.0);
+        for _ in 0..n {
+            let z: f64 = StandardNormal.sample(&mut rng);
+            let l = huber_loss(z, k);
+            s1 += l;
+            s2 += l * l;
+        }
+        let sm = s1 / n as f64;
+        let sv = s2 / n as f64 - sm * sm;
+        assert!((sm - m).abs() < 5.0 * 1.5e-3, "mean {sm} vs {m}");
+        assert!((sv - v).abs() < 5.0 * 0.01, "variance {sv} vs {v}");
+        // the tails lower both below the chi-square's
+        assert!(m < 1.0 && v < 2.0, "{m} {v}");
+    }
 
     #[test]
     fn model_algebra_round_trips() {

@@ -41,10 +41,16 @@
 //! Pass 0 tests "no residual motion" against the globally compensated mean
 //! of all groups, later passes against the leave-one-out references
 //! (template <-> motion iteration; it stops when no tile is accepted).
+//! Before pass 0 tracks anything, each tile's loss under "no residual
+//! motion" is set against a floor under the loss any trajectory could reach
+//! (its noise-only level, from the noise models scaled to the stack's own
+//! measured level: `tracking_may_pay`); a tile that could not pass the test
+//! is not tracked, and where the global model explains every tile the
+//! local stage ends there with a zero field.
 
 use rayon::prelude::*;
 
-use super::global::{NoiseModel, huber_loss, huber_weight};
+use super::global::{NoiseModel, huber_loss, huber_loss_moments, huber_weight};
 use super::plane::{Plane, PulledMean, Taps};
 
 /// Settings of the local stage.
@@ -377,12 +383,13 @@ impl Ctx<'_> {
 /// vector extrapolated from the two before (for group 1, around 0 with twice
 /// the radius). A moving object is sharp in that running mean, while the
 /// mean of all groups blurs it along its whole path (half the path away
-/// from the first group's position, and smeared).
+/// from the first group's position, and smeared). Tiles that are not
+/// `active` keep the zero vector (they cannot be accepted, see
+/// [`tracking_may_pay`]).
 fn track_tiles(
-    comp: &[Plane],
-    vscale: &[Plane],
-    noise: &[NoiseModel],
+    (comp, vscale, noise): Groups<'_>,
     rects: &[Rect],
+    active: &[bool],
     tile: usize,
     tcols: usize,
     s: &LocalSettings,
@@ -409,6 +416,9 @@ fn track_tiles(
             .par_iter()
             .enumerate()
             .map(|(t, &rect)| {
+                if !active[t] {
+                    return [0.0, 0.0];
+                }
                 let lambda = s.penalty_scale * (2.0 * rect.len() as f64).sqrt();
                 let v = &traj[t];
                 let (pred, radius) = if j == 1 {
@@ -459,9 +469,16 @@ fn leave_one_out_references(
             p
         })
         .collect();
+    leave_one_out_means(&pulled)
+}
+
+/// Per image `j`, the mean of the other images, pixel by pixel, over those
+/// with data there (NaN where none has).
+fn leave_one_out_means(pulled: &[Plane]) -> Vec<Plane> {
+    let (rows, cols) = (pulled[0].rows, pulled[0].cols);
     let mut sum = vec![0.0f64; rows * cols];
     let mut count = vec![0u32; rows * cols];
-    for p in &pulled {
+    for p in pulled {
         for (i, &x) in p.data.iter().enumerate() {
             if !x.is_nan() {
                 sum[i] += f64::from(x);
@@ -576,6 +593,121 @@ const DROP_PRICE: f64 = 1.5;
 /// direction, one group against the reference) of a tile whose trajectory
 /// the local stage may accept.
 const MAX_TILE_CRB_PX: f64 = 0.25;
+
+/// How many model standard deviations below the stack's own noise-only
+/// level a tile's best pass-0 trajectory loss may lie
+/// ([`tracking_may_pay`]).
+const NULL_GATE_SIGMA: f64 = 2.0;
+
+/// Bound on the factor by which the spatial correlation that bilinear
+/// interpolation leaves in the noise raises the variance of a sum of
+/// squared residuals. At a fraction of 1/2 on both axes neighbours
+/// correlate by 1/2 along an axis and 1/4 diagonally; each pair of samples
+/// adds `2 rho^2` to the covariance of their squares, so a sample's share of
+/// the variance grows from 2 by `2 (4 / 4 + 4 / 16) = 2.5`, a factor 2.25.
+const INTERPOLATION_VARIANCE_FACTOR: f64 = 2.25;
+
+/// Mean and standard deviation, by the noise models, of the pass-0 loss
+/// `sum_j loss(j, rect, v_j)` of tile `rect` along its true trajectory,
+/// against leave-one-out references modelled with noise `loo_noise`.
+///
+/// A residual is then group noise against the mean of the other `J - 1`
+/// groups. Its variance is modelled as `a_j + loo_noise` (`a_j`: the
+/// group's model times its interpolation factor `vscale`) but is
+/// `a_j + sum_{i != j} a_i / (J - 1)^2` (the leave-one-out model leaves out
+/// the interpolation's smoothing), so the standard residual has a variance
+/// `s^2 <= 1`. Its Huber loss has mean `s^2 mean_k(k / s) >= s^2 mean_k(k)`
+/// and variance at most `2 s^4` (those of `s^2 z^2`). The sum's variance
+/// is raised by `J / (J - 1)` (a pixel's `J` residuals against
+/// leave-one-out means correlate by `-1 / (J - 1)`, and squares of
+/// residuals correlated by `rho` covary by `2 rho^2`) and at most by
+/// [`INTERPOLATION_VARIANCE_FACTOR`]. Scaled to the full count as
+/// [`Ctx::loss`] is; infinite mean where the tile has no data.
+fn noise_only_trajectory_loss(
+    (comp, vscale, noise): Groups<'_>,
+    reference: &Plane,
+    loo_noise: NoiseModel,
+    rect: Rect,
+    huber_mean: f64,
+) -> (f64, f64) {
+    let groups = comp.len();
+    let jf = groups as f64;
+    let share = 1.0 / ((jf - 1.0) * (jf - 1.0)).max(1.0);
+    let (mut mean, mut var, mut samples) = (0.0, 0.0, 0usize);
+    let mut own = vec![0.0f64; groups];
+    for r in rect.r0..rect.r1 {
+        for c in rect.c0..rect.c1 {
+            let t = reference.at(r, c);
+            if t.is_nan() {
+                continue;
+            }
+            let lv = loo_noise.variance(t, 0);
+            let mut total = 0.0;
+            for (j, a) in own.iter_mut().enumerate() {
+                *a = f64::from(vscale[j].at(r, c)) * noise[j].variance(t, 0);
+                total += *a;
+            }
+            for (j, &a) in own.iter().enumerate() {
+                if comp[j].at(r, c).is_nan() {
+                    continue;
+                }
+                let s2 = (a + (total - a) * share) / (a + lv);
+                mean += huber_mean * s2;
+                var += 2.0 * s2 * s2;
+                samples += 1;
+            }
+        }
+    }
+    if samples == 0 {
+        return (f64::INFINITY, 0.0);
+    }
+    let scale = (rect.len() * groups) as f64 / samples as f64;
+    let sd = (var * jf / (jf - 1.0).max(1.0) * INTERPOLATION_VARIANCE_FACTOR).sqrt();
+    (scale * mean, scale * sd)
+}
+
+/// Per tile, whether tracking it in pass 0 may pay: whether its loss under
+/// "no residual motion", `null_losses` (summed over its groups), exceeds by
+/// the test's `threshold` a floor under the loss of any trajectory it could
+/// be given; a tile that does not could not be accepted, and is not
+/// tracked.
+///
+/// The floor: the noise-only mean of the tile's loss along its true
+/// trajectory ([`noise_only_trajectory_loss`]), less [`NULL_GATE_SIGMA`]
+/// standard deviations and the `dof` that fitted vectors absorb, scaled by
+/// the stack's own noise level: the smallest ratio over the tiles of the
+/// measured loss of the zero trajectory (leave-one-out references,
+/// `zero_losses`) to that mean, at most 1. The noise models are upper
+/// bounds in places (the read noise that differing warps leave in a
+/// compensated group, the interpolation's smoothing of the references), and
+/// the measured loss of the zero trajectory is that of the true one on
+/// every static tile: the smallest ratio is a low quantile of the
+/// noise-only level (a moving tile only raises its ratio). Where the
+/// global model explains the data, the null loss sits far under the floor
+/// (the compensated mean it is compared with holds the group itself); where
+/// a local motion adds misfit, far above it.
+fn tracking_may_pay(
+    null_losses: &[f64],
+    zero_losses: &[f64],
+    noise_only: &[(f64, f64)],
+    dof: f64,
+    threshold: f64,
+) -> Vec<bool> {
+    let level = zero_losses
+        .iter()
+        .zip(noise_only)
+        .filter(|(z, (m, _))| z.is_finite() && m.is_finite() && *m > 0.0)
+        .map(|(z, (m, _))| z / m)
+        .fold(1.0, f64::min);
+    null_losses
+        .iter()
+        .zip(noise_only)
+        .map(|(&null, &(mean, sd))| {
+            let floor = level * (mean - NULL_GATE_SIGMA * sd) - dof;
+            null.is_finite() && null - floor > threshold
+        })
+        .collect()
+}
 
 /// How the image is cut into tiles.
 #[derive(Debug, Clone, Copy)]
@@ -940,6 +1072,54 @@ pub(crate) fn estimate(
         .collect();
     // the mean of `J - 1` groups
     let loo_noise = group_noise.divided_by((groups as f64 - 1.0).max(1.0));
+    // Pass 0's losses under "no residual motion", per tile and group, and
+    // the tiles that could pass the test at all: only those are tracked
+    // (where none could, the field is zero, as it would be after tracking).
+    let null_ctx = Ctx::new(
+        (comp, vscale, noise),
+        (&reference, &ref_gr, &ref_gc),
+        ref_noise,
+        s.huber_k,
+    );
+    let null_losses: Vec<Vec<f64>> = rects
+        .par_iter()
+        .map(|&rect| {
+            (0..groups)
+                .map(|j| null_ctx.loss(j, rect, [0.0, 0.0]))
+                .collect()
+        })
+        .collect();
+    let active = {
+        let zero_refs = leave_one_out_means(comp);
+        let zero_ctx = Ctx {
+            ref_noise: loo_noise,
+            reference_of: Some(&zero_refs),
+            grads_of: None,
+            ..null_ctx
+        };
+        let huber_mean = huber_loss_moments(s.huber_k).0;
+        let (zero_losses, noise_only): (Vec<f64>, Vec<(f64, f64)>) = rects
+            .par_iter()
+            .map(|&rect| {
+                let zero: f64 = (0..groups)
+                    .map(|j| zero_ctx.loss(j, rect, [0.0, 0.0]))
+                    .sum();
+                let expected = noise_only_trajectory_loss(
+                    (comp, vscale, noise),
+                    &reference,
+                    loo_noise,
+                    rect,
+                    huber_mean,
+                );
+                (zero, expected)
+            })
+            .unzip();
+        let nulls: Vec<f64> = null_losses.iter().map(|l| l.iter().sum()).collect();
+        tracking_may_pay(&nulls, &zero_losses, &noise_only, dof, threshold)
+    };
+    if !active.contains(&true) {
+        return zero_field();
+    }
     // After pass 0: per group, the leave-one-out mean of the other groups
     // pulled back along the field, and its gradients.
     let mut loo: Option<LeaveOneOut> = None;
@@ -963,7 +1143,7 @@ pub(crate) fn estimate(
         // globally compensated reference (`ctx`): each model with its own
         // template, as in the likelihood-ratio test of the later passes.
         let tracked = (pass == 0).then(|| {
-            let t = track_tiles(comp, vscale, noise, &rects, tile, tcols, s);
+            let t = track_tiles((comp, vscale, noise), &rects, &active, tile, tcols, s);
             // each tile's vectors to whole pixels, once per tile
             let whole: Vec<Vec<[f64; 2]>> = t
                 .iter()
@@ -985,6 +1165,9 @@ pub(crate) fn estimate(
         let fitted: Vec<(Vec<[f64; 2]>, bool)> = (0..trows * tcols)
             .into_par_iter()
             .map(|t| {
+                if pass == 0 && !active[t] {
+                    return (vec![[0.0f64, 0.0]; groups], false);
+                }
                 let rect = rect_of(t);
                 let lambda = s.penalty_scale * (2.0 * rect.len() as f64).sqrt();
                 let mut v = vec![[0.0f64, 0.0]; groups];
@@ -1001,7 +1184,12 @@ pub(crate) fn estimate(
                 // likelihood-ratio test against "no residual motion"
                 let mut gain = 0.0;
                 for (j, &vj) in v.iter().enumerate() {
-                    gain += ctx.loss(j, rect, [0.0, 0.0]) - cand_ctx.loss(j, rect, vj);
+                    let null = if pass == 0 {
+                        null_losses[t][j]
+                    } else {
+                        ctx.loss(j, rect, [0.0, 0.0])
+                    };
+                    gain += null - cand_ctx.loss(j, rect, vj);
                 }
                 let accepted = determined[t] && gain.is_finite() && gain > threshold;
                 (v, accepted)
@@ -1169,6 +1357,163 @@ mod tests {
         // and both near what 7 chi-square degrees of freedom give, less the
         // truncation's savings
         assert!(a > 4.0 && a < 7.5, "null {a}");
+    }
+
+    /// The pixel-by-pixel mean of equal-sized planes.
+    fn mean_plane(planes: &[Plane]) -> Plane {
+        let mut out = Plane::filled(planes[0].rows, planes[0].cols, 0.0);
+        for p in planes {
+            for (o, &x) in out.data.iter_mut().zip(&p.data) {
+                *o += x / planes.len() as f32;
+            }
+        }
+        out
+    }
+
+    /// The tiles of side `tile` that lie inside a `rows x cols` image.
+    fn tiles_of(rows: usize, cols: usize, tile: usize) -> Vec<Rect> {
+        let mut out = Vec::new();
+        for r0 in (0..rows - tile + 1).step_by(tile) {
+            for c0 in (0..cols - tile + 1).step_by(tile) {
+                out.push(Rect {
+                    r0,
+                    r1: r0 + tile,
+                    c0,
+                    c1: c0 + tile,
+                });
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn noise_only_trajectory_loss_bounds_the_measured_one() {
+        // Noise-only groups, as they are (vscale 1) and interpolated half a
+        // pixel on both axes (vscale 1/4, the strongest smoothing and spatial
+        // correlation): the zero trajectory is the true one, and its measured
+        // loss against the leave-one-out means must not lie below the model's
+        // mean, nor spread more than the model's standard deviation. Over
+        // the T = 64 tiles the mean's standard error is the measured spread
+        // over sqrt(T), and a spread estimated from T tiles is off by about
+        // 1 / sqrt(2 (T - 1)) = 9% of itself: 5 of each.
+        let (rows, cols, groups, tile, var) = (96, 96, 4, 12, 900.0);
+        let (raw, _, noise) = noisy_flat_groups(groups, rows + 1, cols + 1, var, 11);
+        let loo_noise = noise[0].divided_by(groups as f64 - 1.0);
+        let huber_mean = huber_loss_moments(2.5).0;
+        for (shift, factor) in [(0.0, 1.0f32), (0.5, 0.25)] {
+            let comp: Vec<Plane> = raw
+                .iter()
+                .map(|p| {
+                    let mut out = Plane::filled(rows, cols, 0.0);
+                    for r in 0..rows {
+                        for c in 0..cols {
+                            out.data[r * cols + c] = p.sample(r as f64 + shift, c as f64 + shift);
+                        }
+                    }
+                    out
+                })
+                .collect();
+            let vscale = vec![Plane::filled(rows, cols, factor); groups];
+            let g = (comp.as_slice(), vscale.as_slice(), noise.as_slice());
+            let refs = leave_one_out_means(&comp);
+            let reference = mean_plane(&comp);
+            let (gr, gc) = reference.gradient();
+            let ctx = Ctx {
+                reference_of: Some(&refs),
+                ..Ctx::new(g, (&reference, &gr, &gc), loo_noise, 2.5)
+            };
+            let rects = tiles_of(rows, cols, tile);
+            let measured: Vec<f64> = rects
+                .iter()
+                .map(|&rect| (0..groups).map(|j| ctx.loss(j, rect, [0.0, 0.0])).sum())
+                .collect();
+            let model: Vec<(f64, f64)> = rects
+                .iter()
+                .map(|&rect| noise_only_trajectory_loss(g, &reference, loo_noise, rect, huber_mean))
+                .collect();
+            let t = rects.len() as f64;
+            let m_mean = measured.iter().sum::<f64>() / t;
+            let m_sd =
+                (measured.iter().map(|x| (x - m_mean).powi(2)).sum::<f64>() / (t - 1.0)).sqrt();
+            let model_mean = model.iter().map(|m| m.0).sum::<f64>() / t;
+            let model_sd = model[0].1;
+            eprintln!(
+                "shift {shift}: measured {m_mean:.1} +- {m_sd:.1}, model {model_mean:.1} +- {model_sd:.1}"
+            );
+            assert!(
+                m_mean > model_mean - 5.0 * m_sd / t.sqrt(),
+                "mean below the model's"
+            );
+            assert!(
+                m_sd < model_sd * (1.0 + 5.0 / (2.0 * (t - 1.0)).sqrt()),
+                "spread above the model's"
+            );
+        }
+    }
+
+    #[test]
+    fn tracking_may_pay_where_a_tile_moves_and_not_where_it_stands() {
+        // Four textured groups, one 16 x 16 tile of which moves by a pixel
+        // per group; compared with the mean of all groups (as the pass-0
+        // test does), the moving tile's null loss is far above its floor
+        // and every static tile's below it.
+        let (rows, cols, groups, tile, var) = (64, 64, 4, 16, 400.0);
+        let mut rng = StdRng::seed_from_u64(5);
+        let texture = Normal::new(0.0, 300.0).unwrap();
+        let scene: Vec<f64> = (0..(rows + 8) * (cols + 8))
+            .map(|_| 1000.0 + texture.sample(&mut rng))
+            .collect();
+        let (mut comp, vscale, noise) = noisy_flat_groups(groups, rows, cols, var, 6);
+        let moving = Rect {
+            r0: 16,
+            r1: 32,
+            c0: 32,
+            c1: 48,
+        };
+        for (j, p) in comp.iter_mut().enumerate() {
+            for r in 0..rows {
+                for c in 0..cols {
+                    let inside =
+                        (moving.r0..moving.r1).contains(&r) && (moving.c0..moving.c1).contains(&c);
+                    let sc = if inside { c + j } else { c };
+                    p.data[r * cols + c] += (scene[r * (cols + 8) + sc] - 1000.0) as f32;
+                }
+            }
+        }
+        let g = (comp.as_slice(), vscale.as_slice(), noise.as_slice());
+        let reference = mean_plane(&comp);
+        let (gr, gc) = reference.gradient();
+        let ref_noise = noise[0].divided_by(groups as f64);
+        let loo_noise = noise[0].divided_by(groups as f64 - 1.0);
+        let null_ctx = Ctx::new(g, (&reference, &gr, &gc), ref_noise, 2.5);
+        let refs = leave_one_out_means(&comp);
+        let zero_ctx = Ctx {
+            ref_noise: loo_noise,
+            reference_of: Some(&refs),
+            ..null_ctx
+        };
+        let rects = tiles_of(rows, cols, tile);
+        let sum_over = |ctx: &Ctx<'_>, rect: Rect| -> f64 {
+            (0..groups).map(|j| ctx.loss(j, rect, [0.0, 0.0])).sum()
+        };
+        let nulls: Vec<f64> = rects.iter().map(|&r| sum_over(&null_ctx, r)).collect();
+        let zeros: Vec<f64> = rects.iter().map(|&r| sum_over(&zero_ctx, r)).collect();
+        let huber_mean = huber_loss_moments(2.5).0;
+        let model: Vec<(f64, f64)> = rects
+            .iter()
+            .map(|&r| noise_only_trajectory_loss(g, &reference, loo_noise, r, huber_mean))
+            .collect();
+        let dof = 2.0 * (groups as f64 - 1.0);
+        let threshold = dof + 5.0 * (2.0 * dof).sqrt();
+        let active = tracking_may_pay(&nulls, &zeros, &model, dof, threshold);
+        for (t, rect) in rects.iter().enumerate() {
+            let is_moving = rect.r0 == moving.r0 && rect.c0 == moving.c0;
+            assert_eq!(
+                active[t], is_moving,
+                "tile {t} at ({}, {})",
+                rect.r0, rect.c0
+            );
+        }
     }
 
     #[test]

@@ -68,7 +68,10 @@
 //! pixel count. Iterations stop at a tenth of a standard deviation. Global
 //! groups are `N / g`, so their cost grows with captures only as fast as
 //! the groups the SNR allows. The local stage costs pixels x groups (four) x
-//! `(2 radius + 1)^2` per pass (passes end when no tile is accepted). The
+//! `(2 radius + 1)^2` per pass (passes end when no tile is accepted) for
+//! the tiles whose misfit under the global model could pass its test; where
+//! no tile's could (camera shake, rotation, a scene that moves as a whole),
+//! it costs a few passes over the pixels x groups. The
 //! motion magnitude enters only through the pyramid depth (capture-to-capture
 //! motion up to about `2^(levels-1)` pixels is caught by the pyramid; the
 //! local search follows an object by `radius` pixels per group beyond its
