@@ -29,7 +29,9 @@
 //!    extrapolated motion; the tracked start is kept where its robust loss is
 //!    lower by more than chance. The motion is kept only if the groups' fitted
 //!    parameters differ by more than their noise (a Wald test with `m (J - 1)`
-//!    degrees of freedom), so a static scene gives exactly zero; a richer
+//!    degrees of freedom), so a static scene gives exactly zero (and its
+//!    fit stops refining once neither the translation nor the richer
+//!    model's pre-test passes at the pre-test's lowered threshold); a richer
 //!    model (rotation, affine) must pass the same test on its extra
 //!    parameters *and* lower the robust loss below the translation's by more
 //!    than its extra parameters would by chance (a fit that went astray can
@@ -480,6 +482,12 @@ pub fn estimate_motion(
     // One global fit of model `kind`: `passes` template <-> motion
     // iterations from `init` (one warp per group of `groups`); with
     // `regroup`, the group size is chosen again after the first pass.
+    // the rich model's parameters beyond the translation
+    let extra: &[usize] = if opts.model == GlobalModelKind::Euclidean {
+        &[0]
+    } else {
+        &[0, 1, 3, 4]
+    };
     let run = |kind: GlobalModelKind,
                groups: Vec<Group>,
                stride: usize,
@@ -489,6 +497,7 @@ pub fn estimate_motion(
                warm: bool|
      -> GlobalFit {
         let mut stride = stride;
+        let stop_if_motionless = kind == GlobalModelKind::Translation && !warm;
         // The first pass of a fit from scratch runs coarse to fine; later
         // passes (and fits that start from an earlier one) start within a
         // fraction of a pixel and use the full resolution only.
@@ -518,6 +527,7 @@ pub fn estimate_motion(
         let mut fits = Vec::new();
         let mut passes = passes;
         let mut pass = 0;
+        let mut stopped_motionless = false;
         while pass < passes {
             let fit_template = if pass == 0 {
                 template.clone()
@@ -673,6 +683,38 @@ pub fn estimate_motion(
             if pass >= 2 && change < opts.target_global_px {
                 break;
             }
+            // A scene that stands still (at this SNR) need not be refined
+            // further: where, after a pass of a translation fit from
+            // scratch, neither the translation nor the richer model's
+            // pre-test passes at the pre-test's lowered threshold, the next
+            // passes would only re-fit noise, and the fit ends as not
+            // significant either way. (After the first pass the tracked
+            // start's fits, each against a running mean of few groups, can
+            // jitter more than their information says; a static scene then
+            // stops after the first refinement pass.)
+            if stop_if_motionless && pass < passes {
+                let lowered = (opts.significance_sigma - PRETEST_MARGIN_SIGMA).max(0.0);
+                let may_move = wald_significant(&fits, &[0, 1], lowered)
+                    || (opts.model != GlobalModelKind::Translation
+                        && rich_model_may_help(
+                            &data,
+                            FitView {
+                                groups: &groups,
+                                means: images.iter().map(|p| &p[0]).collect(),
+                                stride,
+                                warps: &warps,
+                                template: &template,
+                            },
+                            opts.model,
+                            extra,
+                            moving_noise,
+                            opts,
+                        ));
+                if !may_move {
+                    stopped_motionless = true;
+                    break;
+                }
+            }
             tnoise = moving_noise;
             // The first template is blurred by the motion itself; with the
             // sharp compensated one a smaller group may meet the target.
@@ -704,6 +746,7 @@ pub fn estimate_motion(
             warps,
             fits,
             template,
+            stopped_motionless,
         }
     };
     let first_groups = make_groups(n, first_group);
@@ -724,13 +767,16 @@ pub fn estimate_motion(
             false,
         );
         let sig_t = wald_significant(&translation.fits, &[0, 1], opts.significance_sigma);
-        let extra: &[usize] = if opts.model == GlobalModelKind::Euclidean {
-            &[0]
-        } else {
-            &[0, 1, 3, 4]
-        };
         if opts.model != GlobalModelKind::Translation
-            && rich_model_may_help(&data, &translation, opts.model, extra, moving_noise, opts)
+            && !translation.stopped_motionless
+            && rich_model_may_help(
+                &data,
+                translation.view(),
+                opts.model,
+                extra,
+                moving_noise,
+                opts,
+            )
         {
             let rich = run(
                 opts.model,
@@ -1597,7 +1643,7 @@ const PRETEST_MARGIN_SIGMA: f64 = 2.0;
 /// this costs one iteration per group instead of two passes of the rich fit.
 fn rich_model_may_help(
     data: &Prepared,
-    translation: &GlobalFit,
+    translation: FitView<'_>,
     kind: GlobalModelKind,
     extra: &[usize],
     tnoise: NoiseModel,
@@ -1619,12 +1665,24 @@ fn rich_model_may_help(
             let g = &translation.groups[j];
             let m = data.group_noise(g);
             let nm = m.plus(tnoise);
-            let img = std::slice::from_ref(&translation.means[j]);
+            let img = std::slice::from_ref(translation.means[j]);
             global::register(&tpyr, img, nm, &translation.warps[j], &settings)
         })
         .collect();
     let sigma = (opts.significance_sigma - PRETEST_MARGIN_SIGMA).max(0.0);
     wald_significant(&one_step, extra, sigma)
+}
+
+/// What [`rich_model_may_help`] reads of a translation fit, borrowed (from
+/// a finished [`GlobalFit`] or from one between its passes).
+struct FitView<'a> {
+    groups: &'a [Group],
+    /// per group, its mean charge per capture
+    means: Vec<&'a Plane>,
+    stride: usize,
+    /// per group, referred to capture 1
+    warps: &'a [GlobalModel],
+    template: &'a Plane,
 }
 
 /// The outcome of one global fit.
@@ -1641,6 +1699,23 @@ struct GlobalFit {
     fits: Vec<global::Registration>,
     /// the motion-compensated template
     template: Plane,
+    /// Whether the fit stopped before its last pass because neither its
+    /// translation nor the richer model's pre-test passed at the pre-test's
+    /// lowered threshold (see `run` in [`estimate_motion`]); the pre-test
+    /// is then not run again.
+    stopped_motionless: bool,
+}
+
+impl GlobalFit {
+    fn view(&self) -> FitView<'_> {
+        FitView {
+            groups: &self.groups,
+            means: self.means.iter().collect(),
+            stride: self.stride,
+            warps: &self.warps,
+            template: &self.template,
+        }
+    }
 }
 
 /// How many groups the local stage splits the exposure into (when the
