@@ -479,15 +479,16 @@ pub fn estimate_motion(
         None => choose_group(&mean_all, static_noise),
     };
     let tracked_stride = tracked_start_stride(first_crb, first_stride);
-    // One global fit of model `kind`: `passes` template <-> motion
-    // iterations from `init` (one warp per group of `groups`); with
-    // `regroup`, the group size is chosen again after the first pass.
     // the rich model's parameters beyond the translation
     let extra: &[usize] = if opts.model == GlobalModelKind::Euclidean {
         &[0]
     } else {
         &[0, 1, 3, 4]
     };
+    // One global fit of model `kind`: `passes` template <-> motion
+    // iterations from `init` (one warp per group of `groups`); with
+    // `regroup`, the group size is chosen again after the first pass; a
+    // translation fit from scratch may stop early (`stopped_motionless`).
     let run = |kind: GlobalModelKind,
                groups: Vec<Group>,
                stride: usize,
