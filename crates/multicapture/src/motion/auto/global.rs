@@ -986,9 +986,9 @@ mod tests {
         let (m, v) = huber_loss_moments(50.0);
         assert!((m - 1.0).abs() < 1e-9 && (v - 2.0).abs() < 1e-9, "{m} {v}");
         // k = 2.5 against 10^6 samples: the sample mean's standard error is
-        // sqrt(v / n) < 1.5e-3, the sample variance's below sqrt(m4 / n)
-        // < 0.01 (fourth moment of the loss below that of z^2, 105); 5 of
-        // each
+        // sqrt(v / n) < 1.5e-3, the sample variance's at most
+        // sqrt(E[l^4] / n) <= sqrt(105 / n) = 0.0103 (the loss is at most
+        // z^2, whose fourth moment is E[z^8] = 105); 5 of each
         let k = 2.5;
         let (m, v) = huber_loss_moments(k);
         let mut rng = rand::rngs::StdRng::seed_from_u64(7);
@@ -1003,7 +1003,7 @@ mod tests {
         let sm = s1 / n as f64;
         let sv = s2 / n as f64 - sm * sm;
         assert!((sm - m).abs() < 5.0 * 1.5e-3, "mean {sm} vs {m}");
-        assert!((sv - v).abs() < 5.0 * 0.01, "variance {sv} vs {v}");
+        assert!((sv - v).abs() < 5.0 * 0.0103, "variance {sv} vs {v}");
         // the tails lower both below the chi-square's
         assert!(m < 1.0 && v < 2.0, "{m} {v}");
     }
