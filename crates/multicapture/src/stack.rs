@@ -439,4 +439,71 @@ impl CaptureStack {
             }
         }
     }
+
+    /// The charge in the well at read `k` (1..=N) of every pixel of row
+    /// `row`, in electrons: `out[col]` is [`CaptureStack::pixel_increments_e`]'s
+    /// `well_out[k]` for that pixel, to the bit (the same arithmetic), for
+    /// callers that walk the stack a row at a time. `out` must have the
+    /// stack's column count.
+    pub fn row_wells_e(&self, k: usize, row: usize, out: &mut [f64]) {
+        debug_assert!((1..=self.captures()).contains(&k));
+        debug_assert_eq!(out.len(), self.cols());
+        let e = self.electrons_per_unit();
+        let read = self.data.index_axis(Axis(0), k);
+        let read = read.index_axis(Axis(0), row);
+        if self.meta.cds_applied {
+            let off = self.meta.adc_offset_e();
+            for (o, &x) in out.iter_mut().zip(read.iter()) {
+                *o = f64::from(x) * e - off;
+            }
+        } else {
+            let reset = self.data.index_axis(Axis(0), 0);
+            let reset = reset.index_axis(Axis(0), row);
+            for ((o, &x), &b) in out.iter_mut().zip(read.iter()).zip(reset.iter()) {
+                *o = (f64::from(x) - f64::from(b)) * e;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `row_wells_e` gives `pixel_increments_e`'s wells to the bit, in both
+    /// read modes, with and without CDS, with a floor quantizer's offset.
+    #[test]
+    fn row_wells_are_the_per_pixel_wells() {
+        let (n, rows, cols) = (5, 3, 7);
+        let data = Array3::from_shape_fn((n + 1, rows, cols), |(k, r, c)| {
+            // codes that grow with the read, the reset read away from 0
+            (40.0 + 17.0 * k as f32 + 3.0 * r as f32 + (c * c) as f32 * 0.37).floor()
+        });
+        for mode in [ReadMode::Nondestructive, ReadMode::Destructive] {
+            for cds_applied in [true, false] {
+                let mut meta = StackMeta::electrons(mode, 0.01, 60.0);
+                meta.units = Units::Dv;
+                meta.gain_e_per_dv = 2.3;
+                meta.adc_bits = Some(12);
+                meta.adc_rounding = AdcRounding::Floor;
+                meta.cds_applied = cds_applied;
+                let stack = CaptureStack::new(data.clone(), meta).unwrap();
+                let (mut inc, mut well) = (vec![0.0; n], vec![0.0; n + 1]);
+                let mut row = vec![0.0; cols];
+                for r in 0..rows {
+                    for k in 1..=n {
+                        stack.row_wells_e(k, r, &mut row);
+                        for (c, &got) in row.iter().enumerate() {
+                            stack.pixel_increments_e(r, c, &mut inc, &mut well);
+                            assert_eq!(
+                                got.to_bits(),
+                                well[k].to_bits(),
+                                "{mode:?} cds {cds_applied} ({k},{r},{c})"
+                            );
+                        }
+                    }
+                }
+            }
+        }
+    }
 }

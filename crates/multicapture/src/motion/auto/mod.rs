@@ -306,7 +306,8 @@ impl Prepared {
     fn new(stack: &CaptureStack) -> Prepared {
         let (n, rows, cols) = (stack.captures(), stack.rows(), stack.cols());
         let sat = stack.meta().saturation_e();
-        let mut q = vec![Plane::filled(rows, cols, 0.0); n + 1];
+        // (separate zeroed allocations: cloning one plane would copy it)
+        let mut q: Vec<Plane> = (0..=n).map(|_| Plane::filled(rows, cols, 0.0)).collect();
         // row r of every plane Q_1..Q_N, filled in parallel over rows
         let mut row_planes: Vec<Vec<&mut [f32]>> =
             (0..rows).map(|_| Vec::with_capacity(n)).collect();
@@ -315,21 +316,33 @@ impl Prepared {
                 row_planes[r].push(row);
             }
         }
+        let mode = stack.meta().mode;
         row_planes
             .into_par_iter()
             .enumerate()
             .for_each(|(r, mut planes)| {
-                let mut inc = vec![0.0; n];
-                let mut well = vec![0.0; n + 1];
-                for c in 0..cols {
-                    stack.pixel_increments_e(r, c, &mut inc, &mut well);
-                    let mut saturated = false;
-                    let mut cum = 0.0;
-                    for k in 1..=n {
-                        cum += inc[k - 1];
-                        saturated |= sat.is_some_and(|s| well[k] >= s);
-                        planes[k - 1][c] = if saturated { f32::NAN } else { cum as f32 };
+                // per column: the well at read k and at read k - 1, the sum
+                // of the increments so far and whether the well has filled
+                // (the arithmetic of `pixel_increments_e`, a row at a time)
+                let mut well = vec![0.0; cols];
+                let mut previous = vec![0.0; cols];
+                let mut cum = vec![0.0f64; cols];
+                let mut saturated = vec![false; cols];
+                for (k, plane) in (1..=n).zip(planes.iter_mut()) {
+                    stack.row_wells_e(k, r, &mut well);
+                    for c in 0..cols {
+                        cum[c] += match mode {
+                            ReadMode::Nondestructive => well[c] - previous[c],
+                            ReadMode::Destructive => well[c],
+                        };
+                        saturated[c] |= sat.is_some_and(|s| well[c] >= s);
+                        plane[c] = if saturated[c] {
+                            f32::NAN
+                        } else {
+                            cum[c] as f32
+                        };
                     }
+                    std::mem::swap(&mut well, &mut previous);
                 }
             });
         Prepared {
