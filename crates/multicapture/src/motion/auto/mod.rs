@@ -67,7 +67,9 @@
 //! of a row-scrambled lattice, `k` (1 to 16) chosen so that the Cramer-Rao
 //! bound of the subsample still meets the target (`fit_stride`), so on a
 //! large or bright image the Gauss-Newton sums grow more slowly than the
-//! pixel count. Iterations stop at a tenth of a standard deviation. Global
+//! pixel count. Iterations stop at a tenth of a standard deviation; a
+//! refinement pass that another follows takes one step per group (the
+//! one-step estimator: its fits only feed the next pass). Global
 //! groups are `N / g`, so their cost grows with captures only as fast as
 //! the groups the SNR allows. The local stage costs pixels x groups (four) x
 //! `(2 radius + 1)^2` per pass (passes end when no tile is accepted) for
@@ -548,7 +550,15 @@ pub fn estimate_motion(
             } else {
                 mask_outlier_tiles(&template, &images, &noise, tnoise, &warps, stride)
             };
-            let settings = settings_for(coarse, stride);
+            let mut settings = settings_for(coarse, stride);
+            // A refinement pass that another one follows only feeds that
+            // pass its template and its start: from the previous pass's
+            // fits (inside the basin of this loss) one Gauss-Newton step is
+            // the one-step estimator, as efficient to first order as the
+            // converged fit, and the last pass converges anyway.
+            if !coarse && pass >= 1 && pass + 1 < passes {
+                settings.max_iterations = 1;
+            }
             coarse = false;
             let from_scratch = pass == 0 && settings.coarsest > 0;
             let tpyr = template_pyramid(fit_template, settings.coarsest + 1);
