@@ -102,7 +102,10 @@ use crate::estimate::tracked::fit_is_plausible;
 use crate::progress::Progress;
 use crate::stack::{CaptureStack, ReadMode};
 use global::{NoiseModel, RegSettings, template_pyramid};
-use plane::{AxisTaps, Plane, PulledMean, Taps, bilinear_taps, round_nonnegative, shifted_taps};
+use plane::{
+    AxisTaps, Plane, Pull, PulledMean, Taps, bilinear_taps, pulled_mean, round_nonnegative,
+    shifted_taps,
+};
 
 /// Settings of [`estimate_motion`]. `None` fields are chosen from the data's SNR.
 #[derive(Debug, Clone, PartialEq)]
@@ -2009,11 +2012,23 @@ fn compensated_mean(
     rows: usize,
     cols: usize,
 ) -> Plane {
-    let mut mean = PulledMean::new(rows, cols);
-    for (j, g) in groups.iter().enumerate() {
-        add_warped(&mut mean, &images[j][0], g.size() as f64, &warp(j));
-    }
-    mean.mean()
+    let warps: Vec<GlobalModel> = (0..groups.len()).map(warp).collect();
+    let positions: Vec<_> = warps
+        .iter()
+        .map(|w| move |r: usize, c: usize| w.apply(r as f64, c as f64))
+        .collect();
+    let pulls: Vec<(&Plane, f64, Pull<'_>)> = groups
+        .iter()
+        .enumerate()
+        .map(|(j, g)| {
+            let pull = match warps[j].as_translation() {
+                Some((drow, dcol)) => Pull::Translated(drow, dcol),
+                None => Pull::Mapped(&positions[j]),
+            };
+            (&images[j][0], g.size() as f64, pull)
+        })
+        .collect();
+    pulled_mean(rows, cols, &pulls)
 }
 
 /// `mean.add(img, w)` sampled at `warp.apply(r, c)`; a pure translation

@@ -221,10 +221,73 @@ impl Plane {
 /// A weighted mean of images pulled back to common coordinates, built one
 /// image at a time: `mean(x) = sum_i w_i I_i(p_i(x)) / sum_i w_i` over the
 /// images with data at `p_i(x)` (bilinear samples; NaN where none has).
+/// Where all the images are known at once, [`pulled_mean`] gives the same
+/// mean to the bit a row at a time.
 pub(crate) struct PulledMean {
     cols: usize,
     sum: Vec<f64>,
     weight: Vec<f64>,
+}
+
+/// Adds `img` with weight `w` to one row's sums, sampled at `position(c)`
+/// for column `c`.
+#[inline]
+fn add_row(
+    srow: &mut [f64],
+    wrow: &mut [f64],
+    img: &Plane,
+    w: f64,
+    position: impl Fn(usize) -> (f64, f64),
+) {
+    for (c, (s, wt)) in srow.iter_mut().zip(wrow.iter_mut()).enumerate() {
+        let (pr, pc) = position(c);
+        let v = img.sample(pr, pc);
+        if !v.is_nan() {
+            *s += f64::from(v) * w;
+            *wt += w;
+        }
+    }
+}
+
+/// [`add_row`] for row `r` at the position `(r + drow, c + dcol)`, with the
+/// column taps `col_taps` of `dcol` ([`shifted_taps`]): the same samples to
+/// the bit (the taps of [`bilinear_taps`] and `Plane::sample`'s arithmetic).
+#[inline]
+fn add_translated_row(
+    srow: &mut [f64],
+    wrow: &mut [f64],
+    img: &Plane,
+    w: f64,
+    r: usize,
+    drow: f64,
+    col_taps: &[Option<(usize, usize, f32)>],
+) {
+    let (irows, icols) = (img.rows, img.cols);
+    let Some((r0, r1, fr)) = bilinear_taps(r as f64 + drow, irows) else {
+        return;
+    };
+    let top = &img.data[r0 * icols..(r0 + 1) * icols];
+    let bottom = &img.data[r1 * icols..(r1 + 1) * icols];
+    for ((s, wt), taps) in srow.iter_mut().zip(wrow.iter_mut()).zip(col_taps) {
+        let Some((c0, c1, fc)) = *taps else {
+            continue;
+        };
+        let t = top[c0] + (top[c1] - top[c0]) * fc;
+        let b = bottom[c0] + (bottom[c1] - bottom[c0]) * fc;
+        let v = t + (b - t) * fr;
+        if !v.is_nan() {
+            *s += f64::from(v) * w;
+            *wt += w;
+        }
+    }
+}
+
+/// One row of the mean: `sum / weight`, NaN where no image had data.
+#[inline]
+fn mean_row(out: &mut [f32], srow: &[f64], wrow: &[f64]) {
+    for (o, (&s, &w)) in out.iter_mut().zip(srow.iter().zip(wrow)) {
+        *o = if w > 0.0 { (s / w) as f32 } else { f32::NAN };
+    }
 }
 
 impl PulledMean {
@@ -251,68 +314,82 @@ impl PulledMean {
             .par_chunks_mut(cols)
             .zip(self.weight.par_chunks_mut(cols))
             .enumerate()
-            .for_each(|(r, (srow, wrow))| {
-                for (c, (s, wt)) in srow.iter_mut().zip(wrow.iter_mut()).enumerate() {
-                    let (pr, pc) = position(r, c);
-                    let v = img.sample(pr, pc);
-                    if !v.is_nan() {
-                        *s += f64::from(v) * w;
-                        *wt += w;
-                    }
-                }
-            });
+            .for_each(|(r, (srow, wrow))| add_row(srow, wrow, img, w, |c| position(r, c)));
     }
 
     /// [`PulledMean::add`] with the position `(r + drow, c + dcol)`, the
-    /// same samples (bit for bit: the taps of [`bilinear_taps`] and
-    /// `Plane::sample`'s arithmetic), with the row taps found once per row
+    /// same samples (bit for bit), with the row taps found once per row
     /// and the column taps once per call instead of per pixel.
     pub fn add_translated(&mut self, img: &Plane, w: f64, drow: f64, dcol: f64) {
         use rayon::prelude::*;
         let cols = self.cols.max(1);
-        let (irows, icols) = (img.rows, img.cols);
         // the column taps are the same on every row
-        let col_taps = shifted_taps(dcol, cols, icols);
+        let col_taps = shifted_taps(dcol, cols, img.cols);
         self.sum
             .par_chunks_mut(cols)
             .zip(self.weight.par_chunks_mut(cols))
             .enumerate()
             .for_each(|(r, (srow, wrow))| {
-                let Some((r0, r1, fr)) = bilinear_taps(r as f64 + drow, irows) else {
-                    return;
-                };
-                let top = &img.data[r0 * icols..(r0 + 1) * icols];
-                let bottom = &img.data[r1 * icols..(r1 + 1) * icols];
-                for ((s, wt), taps) in srow.iter_mut().zip(wrow.iter_mut()).zip(&col_taps) {
-                    let Some((c0, c1, fc)) = *taps else {
-                        continue;
-                    };
-                    let t = top[c0] + (top[c1] - top[c0]) * fc;
-                    let b = bottom[c0] + (bottom[c1] - bottom[c0]) * fc;
-                    let v = t + (b - t) * fr;
-                    if !v.is_nan() {
-                        *s += f64::from(v) * w;
-                        *wt += w;
-                    }
-                }
+                add_translated_row(srow, wrow, img, w, r, drow, &col_taps);
             });
     }
 
     /// The mean so far.
     pub fn mean(&self) -> Plane {
         use rayon::prelude::*;
-        let rows = self.sum.len() / self.cols.max(1);
+        let cols = self.cols.max(1);
+        let rows = self.sum.len() / cols;
         let mut out = Plane::filled(rows, self.cols, f32::NAN);
         out.data
-            .par_iter_mut()
-            .zip(self.sum.par_iter().zip(&self.weight))
-            .for_each(|(o, (&s, &w))| {
-                if w > 0.0 {
-                    *o = (s / w) as f32;
-                }
-            });
+            .par_chunks_mut(cols)
+            .zip(self.sum.par_chunks(cols).zip(self.weight.par_chunks(cols)))
+            .for_each(|(o, (s, w))| mean_row(o, s, w));
         out
     }
+}
+
+/// Where [`pulled_mean`] samples an image for the common pixel `(r, c)`.
+pub(crate) enum Pull<'a> {
+    /// At `(r + drow, c + dcol)` (the row-wise taps of
+    /// [`PulledMean::add_translated`]).
+    Translated(f64, f64),
+    /// At `position(r, c)`.
+    Mapped(&'a (dyn Fn(usize, usize) -> (f64, f64) + Sync)),
+}
+
+/// The [`PulledMean`] of `images` (each with its weight and pull), added in
+/// order, to the bit, on a `rows x cols` grid: a row at a time (rows in
+/// parallel), so that a row's sums stay in cache while every image is
+/// added, instead of one pass over the whole sums per image.
+pub(crate) fn pulled_mean(rows: usize, cols: usize, images: &[(&Plane, f64, Pull<'_>)]) -> Plane {
+    use rayon::prelude::*;
+    let cols_1 = cols.max(1);
+    // per image, the column taps of a translation (the same on every row)
+    let col_taps: Vec<AxisTaps> = images
+        .iter()
+        .map(|(img, _, pull)| match *pull {
+            Pull::Translated(_, dcol) => shifted_taps(dcol, cols_1, img.cols),
+            Pull::Mapped(_) => Vec::new(),
+        })
+        .collect();
+    let mut out = Plane::filled(rows, cols, f32::NAN);
+    out.data.par_chunks_mut(cols_1).enumerate().for_each_init(
+        || (vec![0.0f64; cols_1], vec![0.0f64; cols_1]),
+        |(srow, wrow), (r, orow)| {
+            srow.fill(0.0);
+            wrow.fill(0.0);
+            for ((img, w, pull), taps) in images.iter().zip(&col_taps) {
+                match *pull {
+                    Pull::Translated(drow, _) => {
+                        add_translated_row(srow, wrow, img, *w, r, drow, taps);
+                    }
+                    Pull::Mapped(position) => add_row(srow, wrow, img, *w, |c| position(r, c)),
+                }
+            }
+            mean_row(orow, srow, wrow);
+        },
+    );
+    out
 }
 
 #[cfg(test)]
@@ -368,6 +445,43 @@ mod tests {
             assert_eq!(fast.sum, general.sum, "shift ({dr}, {dc})");
             assert_eq!(fast.weight, general.weight, "shift ({dr}, {dc})");
         }
+    }
+
+    #[test]
+    fn row_by_row_mean_is_the_image_by_image_one() {
+        // translated and mapped pulls (off-image, fractional, a NaN hole),
+        // weights that differ: `pulled_mean` must give the bits of adding
+        // the images to a `PulledMean` one at a time
+        let (rows, cols) = (9, 11);
+        let mut img = Plane::filled(rows, cols, 0.0);
+        for (i, x) in img.data.iter_mut().enumerate() {
+            *x = ((i * 7919) % 101) as f32 * 0.37 - 3.0;
+        }
+        img.data[3 * cols + 4] = f32::NAN;
+        let mut other = img.clone();
+        other.data.reverse();
+        let rotate = |r: usize, c: usize| (0.2 + 0.9 * r as f64 - 0.1 * c as f64, c as f64 * 1.05);
+        let far = |r: usize, c: usize| (r as f64 + 30.0, c as f64);
+        let pulls = [
+            (&img, 1.0, Pull::Translated(0.25, 0.6)),
+            (&other, 3.0, Pull::Mapped(&rotate)),
+            (&img, 2.0, Pull::Translated(-1.3, 2.75)),
+            (&other, 0.5, Pull::Mapped(&far)),
+            (&img, 1.5, Pull::Translated(20.0, 0.5)),
+        ];
+        let mut one_at_a_time = PulledMean::new(rows, cols);
+        for (p, w, pull) in &pulls {
+            match *pull {
+                Pull::Translated(dr, dc) => one_at_a_time.add_translated(p, *w, dr, dc),
+                Pull::Mapped(f) => one_at_a_time.add(p, *w, f),
+            }
+        }
+        let want = one_at_a_time.mean();
+        let got = pulled_mean(rows, cols, &pulls);
+        let bits = |p: &Plane| p.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&got), bits(&want));
+        // and it is a mean: some pixels have data, the far pull none
+        assert!(got.data.iter().any(|v| !v.is_nan()));
     }
 
     #[test]
