@@ -323,13 +323,24 @@ pub(crate) fn template_pyramid(t: Plane, levels: usize) -> Vec<TemplateLevel> {
     let mut centre = ((t.rows as f64 - 1.0) / 2.0, (t.cols as f64 - 1.0) / 2.0);
     let mut out = Vec::with_capacity(levels);
     for p in t.pyramid(levels) {
-        let (gr, gc) = p.gradient();
-        let tg = p
-            .data
-            .iter()
-            .zip(gr.data.iter().zip(&gc.data))
-            .map(|(&t, (&r, &c))| [t, r, c])
-            .collect();
+        // the values and `Plane::gradient`'s, a row at a time
+        let cols = p.cols;
+        let mut tg = vec![[0.0f32; 3]; p.rows * cols];
+        if cols > 0 {
+            tg.par_chunks_mut(cols).enumerate().for_each_init(
+                || (vec![0.0f32; cols], vec![0.0f32; cols]),
+                |(gr, gc), (r, out)| {
+                    p.gradient_row(r, gr, gc);
+                    let values = &p.data[r * cols..(r + 1) * cols];
+                    for (o, ((&t, &r), &c)) in out
+                        .iter_mut()
+                        .zip(values.iter().zip(gr.iter()).zip(gc.iter()))
+                    {
+                        *o = [t, r, c];
+                    }
+                },
+            );
+        }
         out.push(TemplateLevel {
             rows: p.rows,
             cols: p.cols,

@@ -1347,13 +1347,13 @@ fn track_groups(
             (images[0][0].clone(), groups[0].size())
         } else {
             let warp = fits[j - 1].warp;
-            add_warped(
-                &mut running,
+            let position = |r: usize, c: usize| warp.apply(r as f64, c as f64);
+            let mean = running.add_and_mean(
                 &images[j - 1][0],
                 groups[j - 1].size() as f64,
-                &warp,
+                warp_pull(&warp, &position),
             );
-            (running.mean(), groups[..j].iter().map(Group::size).sum())
+            (mean, groups[..j].iter().map(Group::size).sum())
         };
         // noise of a capture-weighted mean of `j` group means
         let c = captures as f64;
@@ -2021,22 +2021,25 @@ fn compensated_mean(
         .iter()
         .enumerate()
         .map(|(j, g)| {
-            let pull = match warps[j].as_translation() {
-                Some((drow, dcol)) => Pull::Translated(drow, dcol),
-                None => Pull::Mapped(&positions[j]),
-            };
-            (&images[j][0], g.size() as f64, pull)
+            (
+                &images[j][0],
+                g.size() as f64,
+                warp_pull(&warps[j], &positions[j]),
+            )
         })
         .collect();
     pulled_mean(rows, cols, &pulls)
 }
 
-/// `mean.add(img, w)` sampled at `warp.apply(r, c)`; a pure translation
-/// (whose `apply` is exactly `(r + m02, c + m12)`) through
-/// [`PulledMean::add_translated`], the same samples found row by row.
-fn add_warped(mean: &mut PulledMean, img: &Plane, w: f64, warp: &GlobalModel) {
+/// How a mean pulls an image through `warp`, whose `apply` is `position`:
+/// a pure translation (whose `apply` is exactly `(r + m02, c + m12)`) by
+/// the row-wise taps of [`PulledMean::add_translated`], the same samples.
+fn warp_pull<'a>(
+    warp: &GlobalModel,
+    position: &'a (dyn Fn(usize, usize) -> (f64, f64) + Sync),
+) -> Pull<'a> {
     match warp.as_translation() {
-        Some((drow, dcol)) => mean.add_translated(img, w, drow, dcol),
-        None => mean.add(img, w, |r, c| warp.apply(r as f64, c as f64)),
+        Some((drow, dcol)) => Pull::Translated(drow, dcol),
+        None => Pull::Mapped(position),
     }
 }

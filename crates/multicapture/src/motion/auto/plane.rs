@@ -146,39 +146,44 @@ impl Plane {
         if rows == 0 || cols == 0 {
             return (gr, gc);
         }
-        let row = |r: usize| &self.data[r * cols..(r + 1) * cols];
         gr.data
             .par_chunks_mut(cols)
             .zip(gc.data.par_chunks_mut(cols))
             .enumerate()
-            .for_each(|(r, (gr_row, gc_row))| {
-                let here = row(r);
-                if rows < 2 {
-                    gr_row.fill(0.0);
-                } else {
-                    // one-sided at the first and last row
-                    let (prev, next, central) = if r == 0 {
-                        (row(0), row(1), false)
-                    } else if r == rows - 1 {
-                        (row(r - 1), here, false)
-                    } else {
-                        (row(r - 1), row(r + 1), true)
-                    };
-                    for ((g, &n), &p) in gr_row.iter_mut().zip(next).zip(prev) {
-                        *g = if central { 0.5 * (n - p) } else { n - p };
-                    }
-                }
-                if cols < 2 {
-                    gc_row.fill(0.0);
-                } else {
-                    gc_row[0] = here[1] - here[0];
-                    gc_row[cols - 1] = here[cols - 1] - here[cols - 2];
-                    for (g, w) in gc_row[1..cols - 1].iter_mut().zip(here.windows(3)) {
-                        *g = 0.5 * (w[2] - w[0]);
-                    }
-                }
-            });
+            .for_each(|(r, (gr_row, gc_row))| self.gradient_row(r, gr_row, gc_row));
         (gr, gc)
+    }
+
+    /// Row `r` of [`Plane::gradient`] (the plane must not be empty; the
+    /// slices have its column count).
+    pub fn gradient_row(&self, r: usize, gr_row: &mut [f32], gc_row: &mut [f32]) {
+        let (rows, cols) = (self.rows, self.cols);
+        let row = |r: usize| &self.data[r * cols..(r + 1) * cols];
+        let here = row(r);
+        if rows < 2 {
+            gr_row.fill(0.0);
+        } else {
+            // one-sided at the first and last row
+            let (prev, next, central) = if r == 0 {
+                (row(0), row(1), false)
+            } else if r == rows - 1 {
+                (row(r - 1), here, false)
+            } else {
+                (row(r - 1), row(r + 1), true)
+            };
+            for ((g, &n), &p) in gr_row.iter_mut().zip(next).zip(prev) {
+                *g = if central { 0.5 * (n - p) } else { n - p };
+            }
+        }
+        if cols < 2 {
+            gc_row.fill(0.0);
+        } else {
+            gc_row[0] = here[1] - here[0];
+            gc_row[cols - 1] = here[cols - 1] - here[cols - 2];
+            for (g, w) in gc_row[1..cols - 1].iter_mut().zip(here.windows(3)) {
+                *g = 0.5 * (w[2] - w[0]);
+            }
+        }
     }
 
     /// The 2x2 box average (size halved, rounded down). Coarse pixel `i` sits
@@ -334,6 +339,35 @@ impl PulledMean {
             });
     }
 
+    /// Adds `img` with weight `w` through `pull` and returns the mean after
+    /// it: the bits of [`PulledMean::add`] (or `add_translated`) and then
+    /// [`PulledMean::mean`], in one pass over the sums.
+    pub fn add_and_mean(&mut self, img: &Plane, w: f64, pull: Pull<'_>) -> Plane {
+        use rayon::prelude::*;
+        let cols = self.cols.max(1);
+        let rows = self.sum.len() / cols;
+        let col_taps = match pull {
+            Pull::Translated(_, dcol) => shifted_taps(dcol, cols, img.cols),
+            Pull::Mapped(_) => Vec::new(),
+        };
+        let mut out = Plane::filled(rows, self.cols, f32::NAN);
+        out.data
+            .par_chunks_mut(cols)
+            .zip(self.sum.par_chunks_mut(cols))
+            .zip(self.weight.par_chunks_mut(cols))
+            .enumerate()
+            .for_each(|(r, ((orow, srow), wrow))| {
+                match pull {
+                    Pull::Translated(drow, _) => {
+                        add_translated_row(srow, wrow, img, w, r, drow, &col_taps);
+                    }
+                    Pull::Mapped(position) => add_row(srow, wrow, img, w, |c| position(r, c)),
+                }
+                mean_row(orow, srow, wrow);
+            });
+        out
+    }
+
     /// The mean so far.
     pub fn mean(&self) -> Plane {
         use rayon::prelude::*;
@@ -349,6 +383,7 @@ impl PulledMean {
 }
 
 /// Where [`pulled_mean`] samples an image for the common pixel `(r, c)`.
+#[derive(Clone, Copy)]
 pub(crate) enum Pull<'a> {
     /// At `(r + drow, c + dcol)` (the row-wise taps of
     /// [`PulledMean::add_translated`]).
@@ -480,6 +515,17 @@ mod tests {
         let got = pulled_mean(rows, cols, &pulls);
         let bits = |p: &Plane| p.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
         assert_eq!(bits(&got), bits(&want));
+        // the running mean after each image, added and averaged in one pass
+        let mut running = PulledMean::new(rows, cols);
+        let mut reference = PulledMean::new(rows, cols);
+        for (p, w, pull) in &pulls {
+            let fused = running.add_and_mean(p, *w, *pull);
+            match *pull {
+                Pull::Translated(dr, dc) => reference.add_translated(p, *w, dr, dc),
+                Pull::Mapped(f) => reference.add(p, *w, f),
+            }
+            assert_eq!(bits(&fused), bits(&reference.mean()));
+        }
         // and it is a mean: some pixels have data, the far pull none
         assert!(got.data.iter().any(|v| !v.is_nan()));
     }
