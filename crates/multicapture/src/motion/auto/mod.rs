@@ -103,8 +103,8 @@ use crate::progress::Progress;
 use crate::stack::{CaptureStack, ReadMode};
 use global::{NoiseModel, RegSettings, template_pyramid};
 use plane::{
-    AxisTaps, Plane, Pull, PulledMean, Taps, bilinear_taps, pulled_mean, round_nonnegative,
-    shifted_taps,
+    AxisTaps, Plane, Pull, PulledMean, RowPair, Taps, bilinear_taps, pulled_mean,
+    round_nonnegative, shifted_taps,
 };
 
 /// Settings of [`estimate_motion`]. `None` fields are chosen from the data's SNR.
@@ -1912,21 +1912,24 @@ fn compensated_group_mean(
                     factors.fill(0.0);
                     for (i, k) in captures.clone().enumerate() {
                         let (drow, _) = shifts[i];
-                        let taps_of_col = &col_taps[i];
                         let x = r as f64 + drow;
-                        let (rt, rf) = (bilinear_taps(x, rows), local::bilinear_axis_factor(x));
-                        for (c, (sum, factor)) in
-                            sums.iter_mut().zip(factors.iter_mut()).enumerate()
+                        let rf = local::bilinear_axis_factor(x);
+                        // the rows of `Q_k` and `Q_(k-1)` that row `r` samples
+                        let rt = bilinear_taps(x, rows);
+                        let hi_rows = rt.map(|t| RowPair::new(&data.q[k], t));
+                        let lo_rows = rt.map(|t| RowPair::new(&data.q[k - 1], t));
+                        for (((sum, factor), &ct), &cf) in sums
+                            .iter_mut()
+                            .zip(factors.iter_mut())
+                            .zip(&col_taps[i])
+                            .zip(&col_factor[i])
                         {
-                            let (hi, lo) = match (rt, taps_of_col[c]) {
-                                (Some(rt), Some(ct)) => {
-                                    let taps = Taps::from_axes(rt, ct);
-                                    (data.q[k].sample_at(&taps), data.q[k - 1].sample_at(&taps))
-                                }
+                            let (hi, lo) = match (hi_rows, lo_rows, ct) {
+                                (Some(hi), Some(lo), Some(ct)) => (hi.sample(ct), lo.sample(ct)),
                                 _ => (f32::NAN, f32::NAN),
                             };
                             *sum += f64::from(hi) - f64::from(lo);
-                            *factor += rf * col_factor[i][c];
+                            *factor += rf * cf;
                         }
                     }
                     for (((o, s), &sum), &factor) in row

@@ -88,6 +88,38 @@ impl Taps {
     }
 }
 
+/// The two rows of a plane that bilinear lookups on one row read: the rows
+/// of the taps `(r0, r1, fr)` of [`bilinear_taps`], for lookups with the
+/// arithmetic of [`Plane::sample_at`] (the same value to the bit).
+#[derive(Clone, Copy)]
+pub(crate) struct RowPair<'a> {
+    top: &'a [f32],
+    bottom: &'a [f32],
+    fr: f32,
+}
+
+impl<'a> RowPair<'a> {
+    /// The rows of `img` at the row taps `taps`.
+    #[inline]
+    pub fn new(img: &'a Plane, (r0, r1, fr): (usize, usize, f32)) -> RowPair<'a> {
+        let cols = img.cols;
+        RowPair {
+            top: &img.data[r0 * cols..(r0 + 1) * cols],
+            bottom: &img.data[r1 * cols..(r1 + 1) * cols],
+            fr,
+        }
+    }
+
+    /// The bilinear sample at the column taps `(c0, c1, fc)`.
+    #[inline]
+    pub fn sample(&self, (c0, c1, fc): (usize, usize, f32)) -> f32 {
+        let (top, bottom) = (self.top, self.bottom);
+        let t = top[c0] + (top[c1] - top[c0]) * fc;
+        let b = bottom[c0] + (bottom[c1] - bottom[c0]) * fc;
+        t + (b - t) * self.fr
+    }
+}
+
 /// A `rows x cols` image of `f32`, row-major, NaN where there is no data.
 #[derive(Debug, Clone)]
 pub(crate) struct Plane {
@@ -267,19 +299,15 @@ fn add_translated_row(
     drow: f64,
     col_taps: &[Option<(usize, usize, f32)>],
 ) {
-    let (irows, icols) = (img.rows, img.cols);
-    let Some((r0, r1, fr)) = bilinear_taps(r as f64 + drow, irows) else {
+    let Some(row_taps) = bilinear_taps(r as f64 + drow, img.rows) else {
         return;
     };
-    let top = &img.data[r0 * icols..(r0 + 1) * icols];
-    let bottom = &img.data[r1 * icols..(r1 + 1) * icols];
+    let rows = RowPair::new(img, row_taps);
     for ((s, wt), taps) in srow.iter_mut().zip(wrow.iter_mut()).zip(col_taps) {
-        let Some((c0, c1, fc)) = *taps else {
+        let Some(taps) = *taps else {
             continue;
         };
-        let t = top[c0] + (top[c1] - top[c0]) * fc;
-        let b = bottom[c0] + (bottom[c1] - bottom[c0]) * fc;
-        let v = t + (b - t) * fr;
+        let v = rows.sample(taps);
         if !v.is_nan() {
             *s += f64::from(v) * w;
             *wt += w;
