@@ -927,6 +927,23 @@ pub fn estimate_motion(
                 .as_slice_mut()
                 .unwrap_or_else(|| unreachable!("a new array is contiguous"));
             for (r, row) in out.chunks_exact_mut(2 * cols.max(1)).enumerate() {
+                // A row without local motion is the global warp's alone (the
+                // same values as below with `vr = vc = 0`, without the
+                // per-pixel test; through `i64`: one instruction per
+                // conversion on baseline x86-64).
+                let local_in_row = local_field
+                    .as_ref()
+                    .is_some_and(|f| f.mask[r * cols..(r + 1) * cols].contains(&true));
+                if !local_in_row {
+                    let rf = r as i64 as f64;
+                    for (c, d) in row.chunks_exact_mut(2).enumerate() {
+                        let cf = c as i64 as f64;
+                        let (pr, pc) = g.apply(rf, cf);
+                        d[0] = (pr - rf) as f32;
+                        d[1] = (pc - cf) as f32;
+                    }
+                    continue;
+                }
                 for (c, d) in row.chunks_exact_mut(2).enumerate() {
                     let i = r * cols + c;
                     let (mut vr, mut vc) = (0.0, 0.0);
