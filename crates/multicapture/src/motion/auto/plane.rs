@@ -480,17 +480,23 @@ mod tests {
         }
     }
 
+    /// A textured `rows x cols` plane with a NaN hole at (3, 4).
+    fn textured_with_hole(rows: usize, cols: usize) -> Plane {
+        let mut img = Plane::filled(rows, cols, 0.0);
+        for (i, x) in img.data.iter_mut().enumerate() {
+            *x = ((i * 7919) % 101) as f32 * 0.37 - 3.0;
+        }
+        img.data[3 * cols + 4] = f32::NAN;
+        img
+    }
+
     #[test]
     fn translated_pull_gives_the_samples_of_the_general_one() {
         // a textured 9 x 11 image with a NaN hole, pulled by whole,
         // fractional, negative and off-image shifts: the row-wise path must
         // give the general path's sums to the bit
         let (rows, cols) = (9, 11);
-        let mut img = Plane::filled(rows, cols, 0.0);
-        for (i, x) in img.data.iter_mut().enumerate() {
-            *x = ((i * 7919) % 101) as f32 * 0.37 - 3.0;
-        }
-        img.data[3 * cols + 4] = f32::NAN;
+        let img = textured_with_hole(rows, cols);
         for &(dr, dc) in &[
             (0.0, 0.0),
             (1.0, -2.0),
@@ -516,11 +522,7 @@ mod tests {
         // weights that differ: `pulled_mean` must give the bits of adding
         // the images to a `PulledMean` one at a time
         let (rows, cols) = (9, 11);
-        let mut img = Plane::filled(rows, cols, 0.0);
-        for (i, x) in img.data.iter_mut().enumerate() {
-            *x = ((i * 7919) % 101) as f32 * 0.37 - 3.0;
-        }
-        img.data[3 * cols + 4] = f32::NAN;
+        let img = textured_with_hole(rows, cols);
         let mut other = img.clone();
         other.data.reverse();
         let rotate = |r: usize, c: usize| (0.2 + 0.9 * r as f64 - 0.1 * c as f64, c as f64 * 1.05);
