@@ -478,14 +478,22 @@ fn leave_one_out_means(pulled: &[Plane]) -> Vec<Plane> {
     let (rows, cols) = (pulled[0].rows, pulled[0].cols);
     let mut sum = vec![0.0f64; rows * cols];
     let mut count = vec![0u32; rows * cols];
-    for p in pulled {
-        for (i, &x) in p.data.iter().enumerate() {
-            if !x.is_nan() {
-                sum[i] += f64::from(x);
-                count[i] += 1;
+    // rows in parallel, each pixel's sum over the images in their order
+    let width = cols.max(1);
+    sum.par_chunks_mut(width)
+        .zip(count.par_chunks_mut(width))
+        .enumerate()
+        .for_each(|(r, (srow, nrow))| {
+            for p in pulled {
+                let row = &p.data[r * width..(r + 1) * width];
+                for ((s, n), &x) in srow.iter_mut().zip(nrow.iter_mut()).zip(row) {
+                    if !x.is_nan() {
+                        *s += f64::from(x);
+                        *n += 1;
+                    }
+                }
             }
-        }
-    }
+        });
     pulled
         .par_iter()
         .map(|p| {
