@@ -125,8 +125,9 @@ pub struct AutoMotionOptions {
     /// level at least 16 pixels, at most 4).
     pub pyramid_levels: Option<usize>,
     /// Template <-> motion iterations (global and local), at least 1. A
-    /// global pass that another follows takes one Gauss-Newton step per
-    /// group (the one-step estimator); the last one converges.
+    /// global refinement pass (after the first) that another follows takes
+    /// one Gauss-Newton step per group (the one-step estimator); the first
+    /// and the last converge.
     pub passes: usize,
     /// Target standard deviation (pixels, Cramer-Rao bound) of a group's
     /// global translation, used to choose `global_group`.
