@@ -374,10 +374,7 @@ impl PulledMean {
         use rayon::prelude::*;
         let cols = self.cols.max(1);
         let rows = self.sum.len() / cols;
-        let col_taps = match pull {
-            Pull::Translated(_, dcol) => shifted_taps(dcol, cols, img.cols),
-            Pull::Mapped(_) => Vec::new(),
-        };
+        let col_taps = pull.col_taps(cols, img);
         let mut out = Plane::filled(rows, self.cols, f32::NAN);
         out.data
             .par_chunks_mut(cols)
@@ -385,12 +382,7 @@ impl PulledMean {
             .zip(self.weight.par_chunks_mut(cols))
             .enumerate()
             .for_each(|(r, ((orow, srow), wrow))| {
-                match pull {
-                    Pull::Translated(drow, _) => {
-                        add_translated_row(srow, wrow, img, w, r, drow, &col_taps);
-                    }
-                    Pull::Mapped(position) => add_row(srow, wrow, img, w, |c| position(r, c)),
-                }
+                pull.add_row(srow, wrow, img, w, r, &col_taps);
                 mean_row(orow, srow, wrow);
             });
         out
@@ -420,6 +412,35 @@ pub(crate) enum Pull<'a> {
     Mapped(&'a (dyn Fn(usize, usize) -> (f64, f64) + Sync)),
 }
 
+impl Pull<'_> {
+    /// The column taps of a translation on a grid of `cols` columns (the
+    /// same on every row; none for a mapped pull).
+    fn col_taps(&self, cols: usize, img: &Plane) -> AxisTaps {
+        match *self {
+            Pull::Translated(_, dcol) => shifted_taps(dcol, cols, img.cols),
+            Pull::Mapped(_) => Vec::new(),
+        }
+    }
+
+    /// Adds `img` with weight `w` to row `r`'s sums through this pull
+    /// (`col_taps` from [`Pull::col_taps`]).
+    #[inline]
+    fn add_row(
+        &self,
+        srow: &mut [f64],
+        wrow: &mut [f64],
+        img: &Plane,
+        w: f64,
+        r: usize,
+        col_taps: &[Option<(usize, usize, f32)>],
+    ) {
+        match *self {
+            Pull::Translated(drow, _) => add_translated_row(srow, wrow, img, w, r, drow, col_taps),
+            Pull::Mapped(position) => add_row(srow, wrow, img, w, |c| position(r, c)),
+        }
+    }
+}
+
 /// The [`PulledMean`] of `images` (each with its weight and pull), added in
 /// order, to the bit, on a `rows x cols` grid: a row at a time (rows in
 /// parallel), so that a row's sums stay in cache while every image is
@@ -430,10 +451,7 @@ pub(crate) fn pulled_mean(rows: usize, cols: usize, images: &[(&Plane, f64, Pull
     // per image, the column taps of a translation (the same on every row)
     let col_taps: Vec<AxisTaps> = images
         .iter()
-        .map(|(img, _, pull)| match *pull {
-            Pull::Translated(_, dcol) => shifted_taps(dcol, cols_1, img.cols),
-            Pull::Mapped(_) => Vec::new(),
-        })
+        .map(|(img, _, pull)| pull.col_taps(cols_1, img))
         .collect();
     let mut out = Plane::filled(rows, cols, f32::NAN);
     out.data.par_chunks_mut(cols_1).enumerate().for_each_init(
@@ -442,12 +460,7 @@ pub(crate) fn pulled_mean(rows: usize, cols: usize, images: &[(&Plane, f64, Pull
             srow.fill(0.0);
             wrow.fill(0.0);
             for ((img, w, pull), taps) in images.iter().zip(&col_taps) {
-                match *pull {
-                    Pull::Translated(drow, _) => {
-                        add_translated_row(srow, wrow, img, *w, r, drow, taps);
-                    }
-                    Pull::Mapped(position) => add_row(srow, wrow, img, *w, |c| position(r, c)),
-                }
+                pull.add_row(srow, wrow, img, *w, r, taps);
             }
             mean_row(orow, srow, wrow);
         },
