@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
 
 use rayon::prelude::*;
 
-use super::plane::{Plane, bilinear_taps};
+use super::plane::{AxisTaps, Plane, bilinear_taps};
 
 /// Which global model is fitted per capture.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -303,9 +303,19 @@ impl TemplateLevel {
     /// the level or where any of them is NaN.
     #[inline(always)]
     fn sample(&self, r: f64, c: f64) -> Option<[f32; 3]> {
+        let row_taps = bilinear_taps(r, self.rows)?;
+        let col_taps = bilinear_taps(c, self.cols)?;
+        self.sample_at(row_taps, col_taps)
+    }
+
+    /// [`TemplateLevel::sample`] from the taps of its two coordinates.
+    #[inline(always)]
+    fn sample_at(
+        &self,
+        (r0, r1, fr): (usize, usize, f32),
+        (c0, c1, fc): (usize, usize, f32),
+    ) -> Option<[f32; 3]> {
         let cols = self.cols;
-        let (r0, r1, fr) = bilinear_taps(r, self.rows)?;
-        let (c0, c1, fc) = bilinear_taps(c, cols)?;
         let (v00, v01) = (self.tg[r0 * cols + c0], self.tg[r0 * cols + c1]);
         let (v10, v11) = (self.tg[r1 * cols + c0], self.tg[r1 * cols + c1]);
         let mut out = [0.0f32; 3];
@@ -781,6 +791,27 @@ struct NormalSums<'a> {
     noise: NoiseModel,
     huber_k: f64,
     stride: usize,
+    /// Where `v` is axis-aligned ([`axis_aligned_col_taps`]), the
+    /// template's column taps of every image column.
+    col_taps: Option<&'a AxisTaps>,
+}
+
+/// Where the inverse map `v` is axis-aligned (`a01 = a10 = 0`: every
+/// translation), the template taps of the image's columns `0..cols` (the
+/// same on every row); `None` for a map that mixes the axes.
+fn axis_aligned_col_taps(v: &Affine, tl: &TemplateLevel, cols: usize) -> Option<AxisTaps> {
+    if v.a[0][1] != 0.0 || v.a[1][0] != 0.0 {
+        return None;
+    }
+    let cc = tl.centre.1;
+    Some(
+        (0..cols)
+            .map(|c| {
+                let yc = c as i64 as f64 - cc;
+                bilinear_taps(v.a[1][1] * yc + v.b[1] + cc, tl.cols)
+            })
+            .collect(),
+    )
 }
 
 /// The lower triangle of an `M`-parameter normal matrix and its gradient.
@@ -816,35 +847,79 @@ impl NormalSums<'_> {
     ) -> BlockSums<M> {
         let (tl, im, v) = (self.tl, self.im, self.v);
         let (cr, cc) = tl.centre;
-        let mut h = [[0.0f64; M]; M];
-        let mut g = [0.0f64; M];
+        let mut sums = BlockSums {
+            h: [[0.0f64; M]; M],
+            g: [0.0f64; M],
+        };
         for r in rows {
             let yr = r as f64 - cr;
+            let image_row = &im.data[r * im.cols..(r + 1) * im.cols];
+            if let Some(col_taps) = self.col_taps {
+                // An axis-aligned map (`a01 = a10 = 0`, every translation):
+                // the row's template row is the same for all its pixels
+                // and a column's taps the same on every row. `v.apply`'s
+                // terms `a01 yc` and `a10 yr` are then zeros, so these are
+                // the values (and bits) of the general branch below.
+                let Some(row_taps) = bilinear_taps(v.a[0][0] * yr + v.b[0] + cr, tl.rows) else {
+                    continue;
+                };
+                for c in lattice_columns(r, self.stride, im.cols) {
+                    let x = image_row[c];
+                    let Some(taps) = col_taps[c].filter(|_| !x.is_nan()) else {
+                        continue;
+                    };
+                    if let Some(t) = tl.sample_at(row_taps, taps) {
+                        let yc = c as i64 as f64 - cc;
+                        sums.add(x, t, yr, yc, &self.noise, self.huber_k, &jac);
+                    }
+                }
+                continue;
+            }
             for c in lattice_columns(r, self.stride, im.cols) {
-                let x = im.data[r * im.cols + c];
+                let x = image_row[c];
                 if x.is_nan() {
                     continue;
                 }
                 // (through `i64`: one instruction on baseline x86-64)
                 let yc = c as i64 as f64 - cc;
                 let (tr, tc) = v.apply(yr, yc);
-                let Some([t, gr, gc]) = tl.sample(tr + cr, tc + cc) else {
-                    continue;
-                };
-                let e = f64::from(x - t);
-                let inv_var = 1.0 / self.noise.variance(t, 0);
-                let wt = huber_weight_z2(e * e * inv_var, self.huber_k) * inv_var;
-                let j = jac(f64::from(gr), f64::from(gc), yr, yc);
-                for a in 0..M {
-                    let wa = wt * j[a];
-                    g[a] += wa * e;
-                    for b in 0..=a {
-                        h[a][b] += wa * j[b];
-                    }
+                if let Some(t) = tl.sample(tr + cr, tc + cc) {
+                    sums.add(x, t, yr, yc, &self.noise, self.huber_k, &jac);
                 }
             }
         }
-        BlockSums { h, g }
+        sums
+    }
+}
+
+impl<const M: usize> BlockSums<M> {
+    /// Adds one pixel, of image value `x` and template sample `t` (value and
+    /// gradients) at centred coordinates `(yr, yc)`, to the IRLS-weighted
+    /// normal sums.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)] // the loop's state, passed in registers
+    #[allow(clippy::needless_range_loop)] // matrix code reads clearer with indices
+    fn add(
+        &mut self,
+        x: f32,
+        [t, gr, gc]: [f32; 3],
+        yr: f64,
+        yc: f64,
+        noise: &NoiseModel,
+        huber_k: f64,
+        jac: &impl Fn(f64, f64, f64, f64) -> [f64; M],
+    ) {
+        let e = f64::from(x - t);
+        let inv_var = 1.0 / noise.variance(t, 0);
+        let wt = huber_weight_z2(e * e * inv_var, huber_k) * inv_var;
+        let j = jac(f64::from(gr), f64::from(gc), yr, yc);
+        for a in 0..M {
+            let wa = wt * j[a];
+            self.g[a] += wa * e;
+            for b in 0..=a {
+                self.h[a][b] += wa * j[b];
+            }
+        }
     }
 }
 
@@ -872,6 +947,7 @@ fn gauss_newton_step(
         alpha: noise.alpha * level_scale,
         beta: noise.beta * level_scale,
     };
+    let col_taps = axis_aligned_col_taps(v, tl, im.cols);
     let sums = NormalSums {
         tl,
         im,
@@ -879,6 +955,7 @@ fn gauss_newton_step(
         noise: level_noise,
         huber_k: s.huber_k,
         stride,
+        col_taps: col_taps.as_ref(),
     };
     let blocks: Vec<([[f64; M]; M], [f64; M])> = (0..im.rows.div_ceil(GN_BLOCK_ROWS))
         .into_par_iter()
