@@ -41,6 +41,60 @@ pub(crate) fn shifted_taps(shift: f64, count: usize, n: usize) -> AxisTaps {
         .collect()
 }
 
+/// [`shifted_taps`] with the stretch `run` of positions whose taps are
+/// successive pixel pairs `(first + i, first + i + 1)` found once: there a
+/// row's bilinear lookups read contiguous runs of its two rows, which the
+/// compiler turns into vector arithmetic ([`RowPair::add_run`]).
+pub(crate) struct ShiftedTaps {
+    /// The taps of every position, as [`shifted_taps`] gives them.
+    pub taps: AxisTaps,
+    /// For `i` in `run`: `taps[i] = Some((first + i - run.start, that + 1,
+    /// fractions[i - run.start]))`.
+    run: std::ops::Range<usize>,
+    first: usize,
+    fractions: Vec<f32>,
+}
+
+impl ShiftedTaps {
+    /// The taps of `i + shift` on an axis of `n` pixels, for `i` in
+    /// `0..count`, and their longest stretch of successive pixel pairs.
+    pub fn new(shift: f64, count: usize, n: usize) -> ShiftedTaps {
+        let taps = shifted_taps(shift, count, n);
+        let mut best = (0..0, 0);
+        let mut i = 0;
+        while i < taps.len() {
+            let Some((first, second, _)) = taps[i] else {
+                i += 1;
+                continue;
+            };
+            if second != first + 1 {
+                i += 1;
+                continue;
+            }
+            let start = i;
+            while i < taps.len()
+                && taps[i].is_some_and(|(a, b, _)| a == first + (i - start) && b == a + 1)
+            {
+                i += 1;
+            }
+            if i - start > best.0.len() {
+                best = (start..i, first);
+            }
+        }
+        let (run, first) = best;
+        let fractions = taps[run.clone()]
+            .iter()
+            .map(|t| t.map_or(0.0, |(_, _, f)| f))
+            .collect();
+        ShiftedTaps {
+            taps,
+            run,
+            first,
+            fractions,
+        }
+    }
+}
+
 /// `x.round() as usize` (ties away from zero) for `0 <= x < 2^52`, without
 /// the `round` call (a library call on baseline x86-64): `x - trunc(x)` is
 /// exact there.
@@ -117,6 +171,44 @@ impl<'a> RowPair<'a> {
         let t = top[c0] + (top[c1] - top[c0]) * fc;
         let b = bottom[c0] + (bottom[c1] - bottom[c0]) * fc;
         t + (b - t) * self.fr
+    }
+
+    /// Adds `w` times the samples at the column taps `cols.taps` to `sum`
+    /// and `w` to `weight`, where the sample is not NaN: the values of
+    /// [`RowPair::sample`] to the bit, over the run of successive pixel
+    /// pairs as slices (vector arithmetic; a skipped NaN adds `0.0`, which
+    /// leaves a sum that is never `-0.0` unchanged).
+    #[inline]
+    pub fn add_run(&self, sum: &mut [f64], weight: &mut [f64], w: f64, cols: &ShiftedTaps) {
+        let run = cols.run.clone();
+        for i in (0..run.start).chain(run.end..sum.len()) {
+            let Some(taps) = cols.taps[i] else {
+                continue;
+            };
+            let v = self.sample(taps);
+            if !v.is_nan() {
+                sum[i] += f64::from(v) * w;
+                weight[i] += w;
+            }
+        }
+        let (a, n) = (cols.first, run.len());
+        let (t0, t1) = (&self.top[a..a + n], &self.top[a + 1..a + 1 + n]);
+        let (b0, b1) = (&self.bottom[a..a + n], &self.bottom[a + 1..a + 1 + n]);
+        let fr = self.fr;
+        let lookups = t0.iter().zip(t1).zip(b0.iter().zip(b1));
+        for (((s, wt), &fc), ((&t0, &t1), (&b0, &b1))) in sum[run.clone()]
+            .iter_mut()
+            .zip(&mut weight[run])
+            .zip(&cols.fractions)
+            .zip(lookups)
+        {
+            let t = t0 + (t1 - t0) * fc;
+            let b = b0 + (b1 - b0) * fc;
+            let v = t + (b - t) * fr;
+            let known = !v.is_nan();
+            *s += if known { f64::from(v) * w } else { 0.0 };
+            *wt += if known { w } else { 0.0 };
+        }
     }
 }
 
@@ -297,22 +389,12 @@ fn add_translated_row(
     w: f64,
     r: usize,
     drow: f64,
-    col_taps: &[Option<(usize, usize, f32)>],
+    col_taps: &ShiftedTaps,
 ) {
     let Some(row_taps) = bilinear_taps(r as f64 + drow, img.rows) else {
         return;
     };
-    let rows = RowPair::new(img, row_taps);
-    for ((s, wt), taps) in srow.iter_mut().zip(wrow.iter_mut()).zip(col_taps) {
-        let Some(taps) = *taps else {
-            continue;
-        };
-        let v = rows.sample(taps);
-        if !v.is_nan() {
-            *s += f64::from(v) * w;
-            *wt += w;
-        }
-    }
+    RowPair::new(img, row_taps).add_run(srow, wrow, w, col_taps);
 }
 
 /// One row of the mean: `sum / weight`, NaN where no image had data.
@@ -357,7 +439,7 @@ impl PulledMean {
         use rayon::prelude::*;
         let cols = self.cols.max(1);
         // the column taps are the same on every row
-        let col_taps = shifted_taps(dcol, cols, img.cols);
+        let col_taps = ShiftedTaps::new(dcol, cols, img.cols);
         self.sum
             .par_chunks_mut(cols)
             .zip(self.weight.par_chunks_mut(cols))
@@ -415,10 +497,10 @@ pub(crate) enum Pull<'a> {
 impl Pull<'_> {
     /// The column taps of a translation on a grid of `cols` columns (the
     /// same on every row; none for a mapped pull).
-    fn col_taps(&self, cols: usize, img: &Plane) -> AxisTaps {
+    fn col_taps(&self, cols: usize, img: &Plane) -> ShiftedTaps {
         match *self {
-            Pull::Translated(_, dcol) => shifted_taps(dcol, cols, img.cols),
-            Pull::Mapped(_) => Vec::new(),
+            Pull::Translated(_, dcol) => ShiftedTaps::new(dcol, cols, img.cols),
+            Pull::Mapped(_) => ShiftedTaps::new(0.0, 0, 0),
         }
     }
 
@@ -432,7 +514,7 @@ impl Pull<'_> {
         img: &Plane,
         w: f64,
         r: usize,
-        col_taps: &[Option<(usize, usize, f32)>],
+        col_taps: &ShiftedTaps,
     ) {
         match *self {
             Pull::Translated(drow, _) => add_translated_row(srow, wrow, img, w, r, drow, col_taps),
@@ -449,7 +531,7 @@ pub(crate) fn pulled_mean(rows: usize, cols: usize, images: &[(&Plane, f64, Pull
     use rayon::prelude::*;
     let cols_1 = cols.max(1);
     // per image, the column taps of a translation (the same on every row)
-    let col_taps: Vec<AxisTaps> = images
+    let col_taps: Vec<ShiftedTaps> = images
         .iter()
         .map(|(img, _, pull)| pull.col_taps(cols_1, img))
         .collect();
@@ -517,6 +599,11 @@ mod tests {
             (-1.3, 2.75),
             (7.9, -10.2),
             (20.0, 0.5),
+            (2.0, 1e-12),
+            (0.5, -1e-12),
+            (-0.4, 9.9),
+            (0.0, 10.0),
+            (0.0, -10.5),
         ] {
             let mut fast = PulledMean::new(rows, cols);
             let mut general = PulledMean::new(rows, cols);
@@ -571,6 +658,20 @@ mod tests {
         }
         // and it is a mean: some pixels have data, the far pull none
         assert!(got.data.iter().any(|v| !v.is_nan()));
+    }
+
+    #[test]
+    fn a_translation_takes_the_run_of_successive_pixel_pairs() {
+        // every tap of a translation but a whole shift's last one (which
+        // `bilinear_taps` clamps onto the pair before it) lies in the run
+        // that `RowPair::add_run` reads as slices
+        let cols = 11;
+        for dc in [0.6, -2.25, 4.0, -0.0, 1e-12, 9.9, 0.0, 3.0] {
+            let t = ShiftedTaps::new(dc, cols, cols);
+            let known = t.taps.iter().flatten().count();
+            let clamped = usize::from(dc.fract() == 0.0);
+            assert_eq!(t.run.len(), known - clamped, "{dc}");
+        }
     }
 
     #[test]
