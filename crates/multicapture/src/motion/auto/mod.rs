@@ -103,8 +103,8 @@ use crate::progress::Progress;
 use crate::stack::{CaptureStack, ReadMode};
 use global::{NoiseModel, RegSettings, template_pyramid};
 use plane::{
-    AxisTaps, Plane, Pull, PulledMean, RowPair, Taps, bilinear_taps, pulled_mean,
-    round_nonnegative, shifted_taps,
+    AxisTaps, Plane, Pull, PulledMean, RowPair, bilinear_taps, pulled_mean, round_nonnegative,
+    shifted_taps,
 };
 
 /// Settings of [`estimate_motion`]. `None` fields are chosen from the data's SNR.
@@ -1270,43 +1270,57 @@ fn mask_outlier_tiles(
         .map(|j| {
             let mut acc = vec![(0.0f64, 0usize); trows * tcols];
             let img = &images[j][0];
-            // A translation's samples from taps found once per row and
-            // column (`apply` is then exactly `(r + drow, c + dcol)`: the
-            // same samples to the bit as `Plane::sample` per pixel).
-            let shift = inverses[j].as_translation();
-            let col_taps = match shift {
-                Some((_, dcol)) => shifted_taps(dcol, cols, cols),
-                None => Vec::new(),
-            };
-            for r in 0..rows {
-                let row_taps = shift.map(|(drow, _)| bilinear_taps(r as f64 + drow, rows));
-                if row_taps == Some(None) {
-                    continue;
+            let mut add = |x: f32, t: f32, tile: usize| {
+                if x.is_nan() || t.is_nan() {
+                    return;
                 }
-                for c in global::lattice_columns(r, stride, cols) {
-                    let x = img.data[r * cols + c];
-                    let (tr, tc, t) = match (shift, row_taps) {
-                        (Some((drow, dcol)), Some(Some(rt))) => {
-                            let t = col_taps[c].map_or(f32::NAN, |ct| {
-                                template.sample_at(&Taps::from_axes(rt, ct))
-                            });
-                            (r as f64 + drow, c as f64 + dcol, t)
-                        }
-                        _ => {
-                            let (tr, tc) = inverses[j].apply(r as f64, c as f64);
-                            (tr, tc, template.sample(tr, tc))
-                        }
-                    };
-                    if x.is_nan() || t.is_nan() {
+                let var = noise[j].variance(t, 0) + tnoise.variance(t, 0);
+                acc[tile].0 += f64::from(x - t).powi(2) / var;
+                acc[tile].1 += 1;
+            };
+            // (`t` is not NaN, so its position lies on the template)
+            let tile_of = |tr: f64, tc: f64| {
+                (round_nonnegative(tr) / OUTLIER_TILE).min(trows - 1) * tcols
+                    + (round_nonnegative(tc) / OUTLIER_TILE).min(tcols - 1)
+            };
+            // A translation's samples and tiles from taps found once per
+            // row and column (`apply` is then exactly `(r + drow, c +
+            // dcol)`: the same samples to the bit as `Plane::sample` per
+            // pixel).
+            if let Some((drow, dcol)) = inverses[j].as_translation() {
+                let col_taps: Vec<_> = (0..cols)
+                    .map(|c| {
+                        let tc = c as f64 + dcol;
+                        bilinear_taps(tc, cols).map(|t| (t, tile_of(0.0, tc)))
+                    })
+                    .collect();
+                for r in 0..rows {
+                    let tr = r as f64 + drow;
+                    let Some(row_taps) = bilinear_taps(tr, rows) else {
                         continue;
+                    };
+                    let tile_row = tile_of(tr, 0.0);
+                    let template_rows = RowPair::new(template, row_taps);
+                    let image_row = &img.data[r * cols..(r + 1) * cols];
+                    for c in global::lattice_columns(r, stride, cols) {
+                        if let Some((taps, tile_col)) = col_taps[c] {
+                            add(
+                                image_row[c],
+                                template_rows.sample(taps),
+                                tile_row + tile_col,
+                            );
+                        }
                     }
-                    let var = noise[j].variance(t, 0) + tnoise.variance(t, 0);
-                    let z2 = f64::from(x - t).powi(2) / var;
-                    // (`t` is not NaN, so `tr, tc` lie on the template)
-                    let tile = (round_nonnegative(tr) / OUTLIER_TILE).min(trows - 1) * tcols
-                        + (round_nonnegative(tc) / OUTLIER_TILE).min(tcols - 1);
-                    acc[tile].0 += z2;
-                    acc[tile].1 += 1;
+                }
+            } else {
+                for r in 0..rows {
+                    for c in global::lattice_columns(r, stride, cols) {
+                        let (tr, tc) = inverses[j].apply(r as f64, c as f64);
+                        let t = template.sample(tr, tc);
+                        if !t.is_nan() {
+                            add(img.data[r * cols + c], t, tile_of(tr, tc));
+                        }
+                    }
                 }
             }
             acc
