@@ -103,8 +103,7 @@ use crate::progress::Progress;
 use crate::stack::{CaptureStack, ReadMode};
 use global::{NoiseModel, RegSettings, template_pyramid};
 use plane::{
-    AxisTaps, Plane, Pull, PulledMean, RowPair, bilinear_taps, pulled_mean, round_nonnegative,
-    shifted_taps,
+    Plane, Pull, PulledMean, RowPair, ShiftedTaps, bilinear_taps, pulled_mean, round_nonnegative,
 };
 
 /// Settings of [`estimate_motion`]. `None` fields are chosen from the data's SNR.
@@ -1920,9 +1919,9 @@ fn compensated_group_mean(
     if let Some(shifts) = translations {
         // per capture of the group, per column: the taps and the factor's
         // column part
-        let col_taps: Vec<AxisTaps> = shifts
+        let col_taps: Vec<ShiftedTaps> = shifts
             .iter()
-            .map(|&(_, dc)| shifted_taps(dc, cols, cols))
+            .map(|&(_, dc)| ShiftedTaps::new(dc, cols, cols))
             .collect();
         let col_factor: Vec<Vec<f64>> = shifts
             .iter()
@@ -1937,8 +1936,15 @@ fn compensated_group_mean(
             .zip(scale.data.par_chunks_mut(cols))
             .enumerate()
             .for_each_init(
-                || (vec![0.0f64; cols], vec![0.0f64; cols]),
-                |(sums, factors), (r, (row, srow))| {
+                || {
+                    (
+                        vec![0.0f64; cols],
+                        vec![0.0f64; cols],
+                        vec![0.0f32; cols],
+                        vec![0.0f32; cols],
+                    )
+                },
+                |(sums, factors, his, los), (r, (row, srow))| {
                     // capture by capture along the row (each pixel's terms
                     // still added in capture order: the same bits as pixel
                     // by pixel, with two rows of two planes read at a time)
@@ -1948,20 +1954,25 @@ fn compensated_group_mean(
                         let (drow, _) = shifts[i];
                         let x = r as f64 + drow;
                         let rf = local::bilinear_axis_factor(x);
-                        // the rows of `Q_k` and `Q_(k-1)` that row `r` samples
-                        let rt = bilinear_taps(x, rows);
-                        let hi_rows = rt.map(|t| RowPair::new(&data.q[k], t));
-                        let lo_rows = rt.map(|t| RowPair::new(&data.q[k - 1], t));
-                        for (((sum, factor), &ct), &cf) in sums
+                        // the samples of `Q_k` and `Q_(k-1)` on row `r`
+                        // (NaN off the sensor)
+                        if let Some(rt) = bilinear_taps(x, rows) {
+                            RowPair::new(&data.q[k], rt).samples_into(&col_taps[i], 0..cols, his);
+                            RowPair::new(&data.q[k - 1], rt).samples_into(
+                                &col_taps[i],
+                                0..cols,
+                                los,
+                            );
+                        } else {
+                            his.fill(f32::NAN);
+                            los.fill(f32::NAN);
+                        }
+                        for (((sum, factor), (&hi, &lo)), &cf) in sums
                             .iter_mut()
                             .zip(factors.iter_mut())
-                            .zip(&col_taps[i])
+                            .zip(his.iter().zip(los.iter()))
                             .zip(&col_factor[i])
                         {
-                            let (hi, lo) = match (hi_rows, lo_rows, ct) {
-                                (Some(hi), Some(lo), Some(ct)) => (hi.sample(ct), lo.sample(ct)),
-                                _ => (f32::NAN, f32::NAN),
-                            };
                             *sum += f64::from(hi) - f64::from(lo);
                             *factor += rf * cf;
                         }

@@ -173,41 +173,59 @@ impl<'a> RowPair<'a> {
         t + (b - t) * self.fr
     }
 
-    /// Adds `w` times the samples at the column taps `cols.taps` to `sum`
-    /// and `w` to `weight`, where the sample is not NaN: the values of
+    /// The samples at the column taps `cols.taps[i]` for `i` in `range`,
+    /// into `out` (NaN where a position has no taps): the values of
     /// [`RowPair::sample`] to the bit, over the run of successive pixel
-    /// pairs as slices (vector arithmetic; a skipped NaN adds `0.0`, which
-    /// leaves a sum that is never `-0.0` unchanged).
+    /// pairs read as slices (vector arithmetic).
     #[inline]
-    pub fn add_run(&self, sum: &mut [f64], weight: &mut [f64], w: f64, cols: &ShiftedTaps) {
-        let run = cols.run.clone();
-        for i in (0..run.start).chain(run.end..sum.len()) {
-            let Some(taps) = cols.taps[i] else {
-                continue;
-            };
-            let v = self.sample(taps);
-            if !v.is_nan() {
-                sum[i] += f64::from(v) * w;
-                weight[i] += w;
-            }
+    pub fn samples_into(&self, cols: &ShiftedTaps, range: std::ops::Range<usize>, out: &mut [f32]) {
+        let (lo, hi) = (range.start, range.end);
+        let run_start = cols.run.start.clamp(lo, hi);
+        let run_end = cols.run.end.clamp(run_start, hi);
+        for i in (lo..run_start).chain(run_end..hi) {
+            out[i - lo] = cols.taps[i].map_or(f32::NAN, |taps| self.sample(taps));
         }
-        let (a, n) = (cols.first, run.len());
+        let (a, n) = (
+            cols.first + (run_start - cols.run.start),
+            run_end - run_start,
+        );
         let (t0, t1) = (&self.top[a..a + n], &self.top[a + 1..a + 1 + n]);
         let (b0, b1) = (&self.bottom[a..a + n], &self.bottom[a + 1..a + 1 + n]);
+        let fractions = &cols.fractions[run_start - cols.run.start..run_end - cols.run.start];
         let fr = self.fr;
         let lookups = t0.iter().zip(t1).zip(b0.iter().zip(b1));
-        for (((s, wt), &fc), ((&t0, &t1), (&b0, &b1))) in sum[run.clone()]
+        for ((o, &fc), ((&t0, &t1), (&b0, &b1))) in out[run_start - lo..run_end - lo]
             .iter_mut()
-            .zip(&mut weight[run])
-            .zip(&cols.fractions)
+            .zip(fractions)
             .zip(lookups)
         {
             let t = t0 + (t1 - t0) * fc;
             let b = b0 + (b1 - b0) * fc;
-            let v = t + (b - t) * fr;
-            let known = !v.is_nan();
-            *s += if known { f64::from(v) * w } else { 0.0 };
-            *wt += if known { w } else { 0.0 };
+            *o = t + (b - t) * fr;
+        }
+    }
+
+    /// Adds `w` times the samples at the column taps `cols.taps`
+    /// ([`RowPair::samples_into`]) to `sum` and `w` to `weight`, where the
+    /// sample is not NaN (a skipped NaN adds `0.0`, which leaves a sum that
+    /// is never `-0.0` unchanged: the bits of adding only the others).
+    #[inline]
+    pub fn add_run(&self, sum: &mut [f64], weight: &mut [f64], w: f64, cols: &ShiftedTaps) {
+        const CHUNK: usize = 64;
+        let mut samples = [0.0f32; CHUNK];
+        for start in (0..sum.len()).step_by(CHUNK) {
+            let end = (start + CHUNK).min(sum.len());
+            let samples = &mut samples[..end - start];
+            self.samples_into(cols, start..end, samples);
+            for ((s, wt), &v) in sum[start..end]
+                .iter_mut()
+                .zip(&mut weight[start..end])
+                .zip(samples.iter())
+            {
+                let known = !v.is_nan();
+                *s += if known { f64::from(v) * w } else { 0.0 };
+                *wt += if known { w } else { 0.0 };
+            }
         }
     }
 }
