@@ -814,13 +814,25 @@ fn axis_aligned_col_taps(v: &Affine, tl: &TemplateLevel, cols: usize) -> Option<
     )
 }
 
-/// The lower triangle of an `M`-parameter normal matrix and its gradient.
-struct BlockSums<const M: usize> {
+/// The lower triangle of an `M`-parameter normal matrix and its gradient,
+/// summed sample by sample through the model's Jacobian `jac(d/drow,
+/// d/dcol, yr, yc)` of the template sample (`yr, yc`: the pixel's centred
+/// coordinates).
+struct BlockSums<const M: usize, J> {
     h: [[f64; M]; M],
     g: [f64; M],
+    jac: J,
 }
 
-impl<const M: usize> BlockSums<M> {
+impl<const M: usize, J> BlockSums<M, J> {
+    fn new(jac: J) -> Self {
+        BlockSums {
+            h: [[0.0; M]; M],
+            g: [0.0; M],
+            jac,
+        }
+    }
+
     /// The sums in the leading entries of six-parameter ones.
     #[allow(clippy::needless_range_loop)] // matrix code reads clearer with indices
     fn embedded(&self) -> ([[f64; 6]; 6], [f64; 6]) {
@@ -834,85 +846,22 @@ impl<const M: usize> BlockSums<M> {
     }
 }
 
-impl NormalSums<'_> {
-    /// The IRLS-weighted normal sums `sum w J' J` and `sum w J' e` over the
-    /// lattice pixels of `rows`, for the Jacobian `jac(d/drow, d/dcol, yr,
-    /// yc)` of the template sample in the model's `M` parameters (`yr, yc`:
-    /// the pixel's centred coordinates). Only the lower triangle is summed.
-    #[inline(always)]
-    fn block<const M: usize>(
-        &self,
-        rows: std::ops::Range<usize>,
-        jac: impl Fn(f64, f64, f64, f64) -> [f64; M],
-    ) -> BlockSums<M> {
-        let (tl, im, v) = (self.tl, self.im, self.v);
-        let (cr, cc) = tl.centre;
-        let mut sums = BlockSums {
-            h: [[0.0f64; M]; M],
-            g: [0.0f64; M],
-        };
-        for r in rows {
-            let yr = r as f64 - cr;
-            let image_row = &im.data[r * im.cols..(r + 1) * im.cols];
-            if let Some(col_taps) = self.col_taps {
-                // An axis-aligned map (`a01 = a10 = 0`, every translation):
-                // the row's template row is the same for all its pixels
-                // and a column's taps the same on every row. `v.apply`'s
-                // terms `a01 yc` and `a10 yr` are then zeros, so these are
-                // the values (and bits) of the general branch below.
-                let Some(row_taps) = bilinear_taps(v.a[0][0] * yr + v.b[0] + cr, tl.rows) else {
-                    continue;
-                };
-                for c in lattice_columns(r, self.stride, im.cols) {
-                    let x = image_row[c];
-                    let Some(taps) = col_taps[c].filter(|_| !x.is_nan()) else {
-                        continue;
-                    };
-                    if let Some(t) = tl.sample_at(row_taps, taps) {
-                        let yc = c as i64 as f64 - cc;
-                        sums.add(x, t, yr, yc, &self.noise, self.huber_k, &jac);
-                    }
-                }
-                continue;
-            }
-            for c in lattice_columns(r, self.stride, im.cols) {
-                let x = image_row[c];
-                if x.is_nan() {
-                    continue;
-                }
-                // (through `i64`: one instruction on baseline x86-64)
-                let yc = c as i64 as f64 - cc;
-                let (tr, tc) = v.apply(yr, yc);
-                if let Some(t) = tl.sample(tr + cr, tc + cc) {
-                    sums.add(x, t, yr, yc, &self.noise, self.huber_k, &jac);
-                }
-            }
-        }
-        sums
-    }
+/// What the normal sums of a model accumulate from the weighted samples of
+/// [`NormalSums::visit`].
+trait SampleSums {
+    /// Adds one sample of IRLS weight `wt` (inverse variance included),
+    /// residual `e` and template gradients `(gr, gc)` at the centred
+    /// coordinates `(yr, yc)`.
+    fn add(&mut self, wt: f64, e: f64, gr: f64, gc: f64, yr: f64, yc: f64);
+    /// Ends the samples of the row at centred coordinate `yr`.
+    fn end_row(&mut self, _yr: f64) {}
 }
 
-impl<const M: usize> BlockSums<M> {
-    /// Adds one pixel, of image value `x` and template sample `t` (value and
-    /// gradients) at centred coordinates `(yr, yc)`, to the IRLS-weighted
-    /// normal sums.
+impl<const M: usize, J: Fn(f64, f64, f64, f64) -> [f64; M]> SampleSums for BlockSums<M, J> {
     #[inline(always)]
-    #[allow(clippy::too_many_arguments)] // the loop's state, passed in registers
     #[allow(clippy::needless_range_loop)] // matrix code reads clearer with indices
-    fn add(
-        &mut self,
-        x: f32,
-        [t, gr, gc]: [f32; 3],
-        yr: f64,
-        yc: f64,
-        noise: &NoiseModel,
-        huber_k: f64,
-        jac: &impl Fn(f64, f64, f64, f64) -> [f64; M],
-    ) {
-        let e = f64::from(x - t);
-        let inv_var = 1.0 / noise.variance(t, 0);
-        let wt = huber_weight_z2(e * e * inv_var, huber_k) * inv_var;
-        let j = jac(f64::from(gr), f64::from(gc), yr, yc);
+    fn add(&mut self, wt: f64, e: f64, gr: f64, gc: f64, yr: f64, yc: f64) {
+        let j = (self.jac)(gr, gc, yr, yc);
         for a in 0..M {
             let wa = wt * j[a];
             self.g[a] += wa * e;
@@ -920,6 +869,132 @@ impl<const M: usize> BlockSums<M> {
                 self.h[a][b] += wa * j[b];
             }
         }
+    }
+}
+
+/// The affine model's Jacobian `[gr yr, gr yc, gr, gc yr, gc yc, gc]`,
+/// parameter by parameter: which gradient it holds (0: `gr`, 1: `gc`) and
+/// the powers of `yr` and `yc` that multiply it.
+const AFFINE_JACOBIAN: [(usize, usize, usize); 6] = [
+    (0, 1, 0),
+    (0, 0, 1),
+    (0, 0, 0),
+    (1, 1, 0),
+    (1, 0, 1),
+    (1, 0, 0),
+];
+
+/// The affine model's normal sums, a row at a time: along a row `yr` is
+/// fixed, so every entry is `yr^p` times a row sum of a gradient product
+/// times `yc^q` ([`AFFINE_JACOBIAN`]). Thirteen such row sums replace the
+/// per-sample update of the 27 entries (the same sums up to rounding).
+#[derive(Default)]
+struct AffineSums {
+    h: [[f64; 6]; 6],
+    g: [f64; 6],
+    /// this row's `sum w g_k g_l yc^q`, for the gradient pairs `(0, 0),
+    /// (0, 1), (1, 1)` (indexed by `k + l`) and `q = 0, 1, 2`
+    row_hh: [[f64; 3]; 3],
+    /// this row's `sum w g_k e yc^q`, for `k = 0, 1` and `q = 0, 1`
+    row_he: [[f64; 2]; 2],
+}
+
+impl SampleSums for AffineSums {
+    #[inline(always)]
+    fn add(&mut self, wt: f64, e: f64, gr: f64, gc: f64, _yr: f64, yc: f64) {
+        let (wgr, wgc) = (wt * gr, wt * gc);
+        let powers = [1.0, yc, yc * yc];
+        for (sums, product) in self.row_hh.iter_mut().zip([wgr * gr, wgr * gc, wgc * gc]) {
+            for (s, p) in sums.iter_mut().zip(powers) {
+                *s += product * p;
+            }
+        }
+        for (sums, product) in self.row_he.iter_mut().zip([wgr * e, wgc * e]) {
+            for (s, p) in sums.iter_mut().zip(powers) {
+                *s += product * p;
+            }
+        }
+    }
+
+    #[allow(clippy::needless_range_loop)] // matrix code reads clearer with indices
+    fn end_row(&mut self, yr: f64) {
+        let yr_power = [1.0, yr, yr * yr];
+        for a in 0..6 {
+            let (ka, pa, qa) = AFFINE_JACOBIAN[a];
+            self.g[a] += yr_power[pa] * self.row_he[ka][qa];
+            for b in 0..=a {
+                let (kb, pb, qb) = AFFINE_JACOBIAN[b];
+                self.h[a][b] += yr_power[pa + pb] * self.row_hh[ka + kb][qa + qb];
+            }
+        }
+        self.row_hh = [[0.0; 3]; 3];
+        self.row_he = [[0.0; 2]; 2];
+    }
+}
+
+impl NormalSums<'_> {
+    /// Feeds `sums` the IRLS-weighted samples of the lattice pixels of
+    /// `rows`: a sample's weight is its Huber weight over the variance of
+    /// its residual.
+    #[inline(always)]
+    fn visit(&self, rows: std::ops::Range<usize>, sums: &mut impl SampleSums) {
+        let (tl, im, v) = (self.tl, self.im, self.v);
+        let (cr, cc) = tl.centre;
+        for r in rows {
+            let yr = r as f64 - cr;
+            let image_row = &im.data[r * im.cols..(r + 1) * im.cols];
+            let mut add = |x: f32, [t, gr, gc]: [f32; 3], yc: f64| {
+                let e = f64::from(x - t);
+                let inv_var = 1.0 / self.noise.variance(t, 0);
+                let wt = huber_weight_z2(e * e * inv_var, self.huber_k) * inv_var;
+                sums.add(wt, e, f64::from(gr), f64::from(gc), yr, yc);
+            };
+            if let Some(col_taps) = self.col_taps {
+                // An axis-aligned map (`a01 = a10 = 0`, every translation):
+                // the row's template row is the same for all its pixels
+                // and a column's taps the same on every row. `v.apply`'s
+                // terms `a01 yc` and `a10 yr` are then zeros, so these are
+                // the values (and bits) of the general branch below.
+                if let Some(row_taps) = bilinear_taps(v.a[0][0] * yr + v.b[0] + cr, tl.rows) {
+                    for c in lattice_columns(r, self.stride, im.cols) {
+                        let x = image_row[c];
+                        let Some(taps) = col_taps[c].filter(|_| !x.is_nan()) else {
+                            continue;
+                        };
+                        if let Some(t) = tl.sample_at(row_taps, taps) {
+                            add(x, t, c as i64 as f64 - cc);
+                        }
+                    }
+                }
+            } else {
+                for c in lattice_columns(r, self.stride, im.cols) {
+                    let x = image_row[c];
+                    if x.is_nan() {
+                        continue;
+                    }
+                    // (through `i64`: one instruction on baseline x86-64)
+                    let yc = c as i64 as f64 - cc;
+                    let (tr, tc) = v.apply(yr, yc);
+                    if let Some(t) = tl.sample(tr + cr, tc + cc) {
+                        add(x, t, yc);
+                    }
+                }
+            }
+            sums.end_row(yr);
+        }
+    }
+
+    /// The normal sums of `rows` through the Jacobian `jac` (see
+    /// [`BlockSums`]), in the leading entries of six-parameter ones.
+    #[inline(always)]
+    fn block<const M: usize>(
+        &self,
+        rows: std::ops::Range<usize>,
+        jac: impl Fn(f64, f64, f64, f64) -> [f64; M],
+    ) -> ([[f64; 6]; 6], [f64; 6]) {
+        let mut sums = BlockSums::new(jac);
+        self.visit(rows, &mut sums);
+        sums.embedded()
     }
 }
 
@@ -964,18 +1039,16 @@ fn gauss_newton_step(
             // one loop per model, so that each accumulates only its own
             // entries, in registers
             match s.kind {
-                GlobalModelKind::Translation => {
-                    sums.block::<2>(rows, |gr, gc, _, _| [gr, gc]).embedded()
-                }
+                GlobalModelKind::Translation => sums.block::<2>(rows, |gr, gc, _, _| [gr, gc]),
                 // rotation generator: dr = -theta * c, dc = theta * r
-                GlobalModelKind::Euclidean => sums
-                    .block::<3>(rows, |gr, gc, yr, yc| [gc * yr - gr * yc, gr, gc])
-                    .embedded(),
-                _ => sums
-                    .block::<6>(rows, |gr, gc, yr, yc| {
-                        [gr * yr, gr * yc, gr, gc * yr, gc * yc, gc]
-                    })
-                    .embedded(),
+                GlobalModelKind::Euclidean => {
+                    sums.block::<3>(rows, |gr, gc, yr, yc| [gc * yr - gr * yc, gr, gc])
+                }
+                _ => {
+                    let mut affine = AffineSums::default();
+                    sums.visit(rows, &mut affine);
+                    (affine.h, affine.g)
+                }
             }
         })
         .collect();
@@ -1064,6 +1137,44 @@ pub(crate) fn solve<const M: usize>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    #[allow(clippy::needless_range_loop)] // matrix code reads clearer with indices
+    fn affine_row_sums_are_the_per_sample_sums() {
+        // the same weighted samples, rows of a few columns each, through
+        // the affine Jacobian sample by sample and through `AffineSums`:
+        // equal up to rounding, entry by entry relative to the matrix scale
+        let mut per_sample = BlockSums::new(|gr: f64, gc: f64, yr: f64, yc: f64| {
+            [gr * yr, gr * yc, gr, gc * yr, gc * yc, gc]
+        });
+        let mut by_row = AffineSums::default();
+        for r in 0..7 {
+            let yr = r as f64 * 9.5 - 30.0;
+            for c in 0..11 {
+                let yc = c as f64 * 6.25 - 33.0;
+                let i = (r * 11 + c) as f64;
+                let (wt, e) = (0.5 + (i * 0.37).sin().abs(), (i * 1.3).cos() * 40.0);
+                let (gr, gc) = ((i * 0.71).sin() * 12.0, (i * 0.23).cos() * 9.0);
+                per_sample.add(wt, e, gr, gc, yr, yc);
+                by_row.add(wt, e, gr, gc, yr, yc);
+            }
+            by_row.end_row(yr);
+        }
+        let (h, g) = per_sample.embedded();
+        let scale = h.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs()));
+        let gscale = g.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        for a in 0..6 {
+            assert!((by_row.g[a] - g[a]).abs() <= 1e-12 * gscale, "g[{a}]");
+            for b in 0..=a {
+                assert!(
+                    (by_row.h[a][b] - h[a][b]).abs() <= 1e-12 * scale,
+                    "h[{a}][{b}]: {} vs {}",
+                    by_row.h[a][b],
+                    h[a][b]
+                );
+            }
+        }
+    }
 
     #[test]
     fn huber_loss_moments_are_those_of_normal_samples() {
