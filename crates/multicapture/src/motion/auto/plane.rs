@@ -185,10 +185,12 @@ impl<'a> RowPair<'a> {
         for i in (lo..run_start).chain(run_end..hi) {
             out[i - lo] = cols.taps[i].map_or(f32::NAN, |taps| self.sample(taps));
         }
-        let (a, n) = (
-            cols.first + (run_start - cols.run.start),
-            run_end - run_start,
-        );
+        let n = run_end - run_start;
+        if n == 0 {
+            return;
+        }
+        // (`run_start >= cols.run.start` where the two overlap)
+        let a = cols.first + (run_start - cols.run.start);
         let (t0, t1) = (&self.top[a..a + n], &self.top[a + 1..a + 1 + n]);
         let (b0, b1) = (&self.bottom[a..a + n], &self.bottom[a + 1..a + 1 + n]);
         let fractions = &cols.fractions[run_start - cols.run.start..run_end - cols.run.start];
@@ -676,6 +678,24 @@ mod tests {
         }
         // and it is a mean: some pixels have data, the far pull none
         assert!(got.data.iter().any(|v| !v.is_nan()));
+    }
+
+    #[test]
+    fn translated_pulls_wider_than_a_chunk_are_the_per_pixel_ones() {
+        // rows of several of `add_run`'s chunks, with shifts that leave the
+        // run starting or ending inside, before or after a chunk (and
+        // none at all): the row-wise path against the general one, to the
+        // bit
+        let (rows, cols) = (5, 150);
+        let img = textured_with_hole(rows, cols);
+        for dc in [0.3, -70.6, 70.25, -100.0, 149.5, -149.5, 200.0, -0.5] {
+            let mut fast = PulledMean::new(rows, cols);
+            let mut general = PulledMean::new(rows, cols);
+            fast.add_translated(&img, 2.0, 1.5, dc);
+            general.add(&img, 2.0, |r, c| (r as f64 + 1.5, c as f64 + dc));
+            assert_eq!(fast.sum, general.sum, "{dc}");
+            assert_eq!(fast.weight, general.weight, "{dc}");
+        }
     }
 
     #[test]
