@@ -1271,6 +1271,66 @@ mod tests {
     }
 
     #[test]
+    fn axis_aligned_sums_are_those_of_the_per_sample_map() {
+        // the row and column taps of an axis-aligned map against mapping
+        // and tapping every sample: the same normal sums to the bit, for
+        // translations (whole, fractional, partly off the template) and a
+        // scaling, on a lattice and on every pixel, with a NaN in the image
+        let n = 40;
+        let template = template_pyramid(shifted_scene(n, 0.0, 0.0), 1);
+        let mut image = shifted_scene(n, 1.3, -2.6);
+        image.data[5 * n + 7] = f32::NAN;
+        let noise = NoiseModel {
+            alpha: 1.0,
+            beta: 30.0,
+        };
+        let maps = [
+            Affine::from_model(&GlobalModel::translation(1.3, -2.6), template[0].centre),
+            Affine::from_model(&GlobalModel::translation(-7.0, 11.5), template[0].centre),
+            Affine {
+                a: [[1.02, 0.0], [0.0, 0.97]],
+                b: [0.4, -0.2],
+            },
+        ];
+        let bits = |(h, g): ([[f64; 6]; 6], [f64; 6])| {
+            (h.iter().flatten().chain(&g))
+                .map(|v| v.to_bits())
+                .collect::<Vec<_>>()
+        };
+        for v in &maps {
+            for stride in [1, 3] {
+                let taps = axis_aligned_col_taps(v, &template[0], n);
+                assert!(taps.is_some());
+                let sums = |col_taps| NormalSums {
+                    tl: &template[0],
+                    im: &image,
+                    v,
+                    noise,
+                    huber_k: 1.345,
+                    stride,
+                    col_taps,
+                };
+                let (fast, general) = (sums(taps.as_ref()), sums(None));
+                let translation = |s: &NormalSums| s.block::<2>(0..n, |gr, gc, _, _| [gr, gc]);
+                assert_eq!(bits(translation(&fast)), bits(translation(&general)));
+                let affine = |s: &NormalSums| {
+                    let mut a = AffineSums::default();
+                    s.visit(0..n, &mut a);
+                    (a.h, a.g)
+                };
+                assert_eq!(bits(affine(&fast)), bits(affine(&general)));
+                assert!(translation(&fast).0[0][0] > 0.0);
+            }
+        }
+        // a map that mixes the axes takes the per-sample path
+        let rotation = Affine {
+            a: [[1.0, -0.01], [0.01, 1.0]],
+            b: [0.0, 0.0],
+        };
+        assert!(axis_aligned_col_taps(&rotation, &template[0], n).is_none());
+    }
+
+    #[test]
     fn registration_recovers_whole_and_fractional_shifts() {
         // Noise-free shifts, coarse to fine from the identity, with the
         // sparse coarse levels and the reversal stop: whole-pixel shifts put
