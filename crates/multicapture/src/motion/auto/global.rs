@@ -943,12 +943,6 @@ impl NormalSums<'_> {
         for r in rows {
             let yr = r as f64 - cr;
             let image_row = &im.data[r * im.cols..(r + 1) * im.cols];
-            let mut add = |x: f32, [t, gr, gc]: [f32; 3], yc: f64| {
-                let e = f64::from(x - t);
-                let inv_var = 1.0 / self.noise.variance(t, 0);
-                let wt = huber_weight_z2(e * e * inv_var, self.huber_k) * inv_var;
-                sums.add(wt, e, f64::from(gr), f64::from(gc), yr, yc);
-            };
             if let Some(col_taps) = self.col_taps {
                 // An axis-aligned map (`a01 = a10 = 0`, every translation):
                 // the row's template row is the same for all its pixels
@@ -962,7 +956,7 @@ impl NormalSums<'_> {
                             continue;
                         };
                         if let Some(t) = tl.sample_at(row_taps, taps) {
-                            add(x, t, c as i64 as f64 - cc);
+                            self.add_weighted(sums, x, t, yr, c as i64 as f64 - cc);
                         }
                     }
                 }
@@ -976,12 +970,30 @@ impl NormalSums<'_> {
                     let yc = c as i64 as f64 - cc;
                     let (tr, tc) = v.apply(yr, yc);
                     if let Some(t) = tl.sample(tr + cr, tc + cc) {
-                        add(x, t, yc);
+                        self.add_weighted(sums, x, t, yr, yc);
                     }
                 }
             }
             sums.end_row(yr);
         }
+    }
+
+    /// Adds the pixel of image value `x` and template sample `t` (value
+    /// and gradients) at the centred coordinates `(yr, yc)` to `sums`, with
+    /// its IRLS weight.
+    #[inline(always)]
+    fn add_weighted(
+        &self,
+        sums: &mut impl SampleSums,
+        x: f32,
+        [t, gr, gc]: [f32; 3],
+        yr: f64,
+        yc: f64,
+    ) {
+        let e = f64::from(x - t);
+        let inv_var = 1.0 / self.noise.variance(t, 0);
+        let wt = huber_weight_z2(e * e * inv_var, self.huber_k) * inv_var;
+        sums.add(wt, e, f64::from(gr), f64::from(gc), yr, yc);
     }
 
     /// The normal sums of `rows` through the Jacobian `jac` (see
