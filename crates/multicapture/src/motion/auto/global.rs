@@ -328,11 +328,17 @@ impl TemplateLevel {
     }
 }
 
-/// Builds the template pyramid with `levels` levels (finest first).
-pub(crate) fn template_pyramid(t: Plane, levels: usize) -> Vec<TemplateLevel> {
+/// Builds the template pyramid of `t` with `levels` levels (finest first;
+/// `t` itself is not copied).
+pub(crate) fn template_pyramid(t: &Plane, levels: usize) -> Vec<TemplateLevel> {
     let mut centre = ((t.rows as f64 - 1.0) / 2.0, (t.cols as f64 - 1.0) / 2.0);
     let mut out = Vec::with_capacity(levels);
-    for p in t.pyramid(levels) {
+    let mut coarser: Option<Plane> = None;
+    for level in 0..levels.max(1) {
+        if level > 0 {
+            coarser = Some(coarser.as_ref().unwrap_or(t).downsample());
+        }
+        let p = coarser.as_ref().unwrap_or(t);
         // the values and `Plane::gradient`'s, a row at a time
         let cols = p.cols;
         let mut tg = vec![[0.0f32; 3]; p.rows * cols];
@@ -1289,7 +1295,7 @@ mod tests {
         // translations (whole, fractional, partly off the template) and a
         // scaling, on a lattice and on every pixel, with a NaN in the image
         let n = 40;
-        let template = template_pyramid(shifted_scene(n, 0.0, 0.0), 1);
+        let template = template_pyramid(&shifted_scene(n, 0.0, 0.0), 1);
         let mut image = shifted_scene(n, 1.3, -2.6);
         image.data[5 * n + 7] = f32::NAN;
         let noise = NoiseModel {
@@ -1350,7 +1356,7 @@ mod tests {
         // between kinks. (Noise-free cycles are tiny, so this guards the
         // stop against firing early, not the choice of the midpoint.)
         let n = 96;
-        let template = template_pyramid(shifted_scene(n, 0.0, 0.0), 3);
+        let template = template_pyramid(&shifted_scene(n, 0.0, 0.0), 3);
         let settings = RegSettings {
             kind: GlobalModelKind::Translation,
             huber_k: 2.5,

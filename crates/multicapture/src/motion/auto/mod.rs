@@ -550,11 +550,8 @@ pub fn estimate_motion(
         let mut pass = 0;
         let mut stopped_motionless = false;
         while pass < passes {
-            let fit_template = if pass == 0 {
-                template.clone()
-            } else {
-                mask_outlier_tiles(&template, &images, &noise, tnoise, &warps, stride)
-            };
+            let masked = (pass > 0)
+                .then(|| mask_outlier_tiles(&template, &images, &noise, tnoise, &warps, stride));
             let mut settings = settings_for(coarse, stride);
             // A refinement pass that another one follows only feeds that
             // pass its template and its start: from the previous pass's
@@ -566,7 +563,8 @@ pub fn estimate_motion(
             }
             coarse = false;
             let from_scratch = pass == 0 && settings.coarsest > 0;
-            let tpyr = template_pyramid(fit_template, settings.coarsest + 1);
+            let tpyr =
+                template_pyramid(masked.as_ref().unwrap_or(&template), settings.coarsest + 1);
             let fit_all =
                 |settings: &RegSettings, from: &[GlobalModel]| -> Vec<global::Registration> {
                     (0..groups.len())
@@ -635,7 +633,7 @@ pub fn estimate_motion(
                     let tracked = if tracked_stride > stride {
                         let t =
                             compensated_mean(&images, &groups, |j| tracked_warps[j], rows, cols);
-                        let tpyr = template_pyramid(t, 1);
+                        let tpyr = template_pyramid(&t, 1);
                         (0..groups.len())
                             .into_par_iter()
                             .map(|j| {
@@ -1416,7 +1414,7 @@ fn track_groups(
         };
         // The full-resolution fit first (its template's finest level is
         // the same whether or not coarser ones are built).
-        let finest_template = template_pyramid(template.clone(), 1);
+        let finest_template = template_pyramid(&template, 1);
         let from_fine = global::register(&finest_template, &images[j], nm, &init, fine);
         // A full-resolution fit that ends within `SAME_BASIN_PX` of its
         // start (the motion extrapolated from the two groups before) found
@@ -1433,7 +1431,7 @@ fn track_groups(
         let best = if coarse.coarsest == 0 || j == 0 || (j >= 2 && !travelled) {
             from_fine
         } else {
-            let tpyr = template_pyramid(template.clone(), coarse.coarsest + 1);
+            let tpyr = template_pyramid(&template, coarse.coarsest + 1);
             // The coarse-to-fine candidate's coarse levels; where they end
             // within `SAME_BASIN_PX` of where the full-resolution fit
             // converged, the finest level's iterations from there would
@@ -1718,7 +1716,7 @@ fn rich_model_may_help(
         finest: 0,
         pixel_stride: translation.stride,
     };
-    let tpyr = template_pyramid(translation.template.clone(), 1);
+    let tpyr = template_pyramid(translation.template, 1);
     let one_step: Vec<global::Registration> = (0..translation.groups.len())
         .into_par_iter()
         .map(|j| {
