@@ -421,7 +421,9 @@ fn add_translated_row(
 #[inline]
 fn mean_row(out: &mut [f32], srow: &[f64], wrow: &[f64]) {
     for (o, (&s, &w)) in out.iter_mut().zip(srow.iter().zip(wrow)) {
-        *o = if w > 0.0 { (s / w) as f32 } else { f32::NAN };
+        // (the quotient formed either way, so that the loop is a select)
+        let mean = (s / w) as f32;
+        *o = if w > 0.0 { mean } else { f32::NAN };
     }
 }
 
