@@ -335,19 +335,25 @@ impl Prepared {
                 let mut previous = vec![0.0; cols];
                 let mut cum = vec![0.0f64; cols];
                 let mut saturated = vec![false; cols];
+                let nondestructive = mode == ReadMode::Nondestructive;
                 for (k, plane) in (1..=n).zip(planes.iter_mut()) {
                     stack.row_wells_e(k, r, &mut well);
-                    for c in 0..cols {
-                        cum[c] += match mode {
-                            ReadMode::Nondestructive => well[c] - previous[c],
-                            ReadMode::Destructive => well[c],
-                        };
-                        saturated[c] |= sat.is_some_and(|s| well[c] >= s);
-                        plane[c] = if saturated[c] {
-                            f32::NAN
+                    // (slices zipped, the mode tested once per row: a loop
+                    // the compiler vectorizes)
+                    for ((((q, cum), saturated), &well), &previous) in plane
+                        .iter_mut()
+                        .zip(cum.iter_mut())
+                        .zip(saturated.iter_mut())
+                        .zip(well.iter())
+                        .zip(previous.iter())
+                    {
+                        *cum += if nondestructive {
+                            well - previous
                         } else {
-                            cum[c] as f32
+                            well
                         };
+                        *saturated |= sat.is_some_and(|s| well >= s);
+                        *q = if *saturated { f32::NAN } else { *cum as f32 };
                     }
                     std::mem::swap(&mut well, &mut previous);
                 }
