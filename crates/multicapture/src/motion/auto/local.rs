@@ -260,18 +260,38 @@ impl Ctx<'_> {
                     let xs = &comp.data[at + c_lo..at + c_hi];
                     let scales = &vscale.data[at + c_lo..at + c_hi];
                     let ts = &reference.data[ref_at..ref_at + (c_hi - c_lo)];
-                    for ((&x, &scale), &t) in xs.iter().zip(scales).zip(ts) {
-                        if x.is_nan() || t.is_nan() {
-                            continue;
+                    // In chunks: each pixel's loss first (a vector loop,
+                    // the square roots and divisions two at a time), then
+                    // the sum in pixel order (the same bits as one loop).
+                    const CHUNK: usize = 32;
+                    let mut losses = [0.0f64; CHUNK];
+                    let mut known = [false; CHUNK];
+                    for ((xs, scales), ts) in xs
+                        .chunks(CHUNK)
+                        .zip(scales.chunks(CHUNK))
+                        .zip(ts.chunks(CHUNK))
+                    {
+                        for ((l, k), ((&x, &scale), &t)) in losses
+                            .iter_mut()
+                            .zip(known.iter_mut())
+                            .zip(xs.iter().zip(scales).zip(ts))
+                        {
+                            let var =
+                                f64::from(scale) * noise.variance(t, 0) + ref_noise.variance(t, 0);
+                            *l = huber_loss(f64::from(x - t) / var.sqrt(), self.huber_k);
+                            *k = !(x.is_nan() || t.is_nan());
                         }
-                        let var =
-                            f64::from(scale) * noise.variance(t, 0) + ref_noise.variance(t, 0);
-                        sum += huber_loss(f64::from(x - t) / var.sqrt(), self.huber_k);
-                        n += 1;
-                        // (the terms are not negative: a partial sum past
-                        // the bound stays past it)
-                        if sum > bound {
-                            return f64::INFINITY;
+                        for (&l, &k) in losses.iter().zip(&known).take(xs.len()) {
+                            if !k {
+                                continue;
+                            }
+                            sum += l;
+                            n += 1;
+                            // (the terms are not negative: a partial sum
+                            // past the bound stays past it)
+                            if sum > bound {
+                                return f64::INFINITY;
+                            }
                         }
                     }
                 }
