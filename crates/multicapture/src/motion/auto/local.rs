@@ -1086,7 +1086,7 @@ pub(crate) fn estimate(
     // shift the noise favours, and the likelihood-ratio test, whose
     // chi-square assumes a determined vector, passes it.
     let determined: Vec<bool> = rects
-        .iter()
+        .par_iter()
         .map(|r| {
             super::translation_crb(
                 &reference,

@@ -1832,25 +1832,30 @@ fn choose_local(
             .unwrap_or(Group { a: 0, b: g });
         let m = data.group_noise(&grp);
         let groups = (n / g).max(1) as f64;
-        let mut crbs = Vec::new();
-        for r0 in (0..data.rows).step_by(tile) {
-            for c0 in (0..data.cols).step_by(tile) {
+        // (tile by tile, tiles in parallel)
+        let corners: Vec<(usize, usize)> = (0..data.rows)
+            .step_by(tile)
+            .flat_map(|r0| (0..data.cols).step_by(tile).map(move |c0| (r0, c0)))
+            .collect();
+        let mut crbs: Vec<f64> = corners
+            .par_iter()
+            .map(|&(r0, c0)| {
                 let rect = (
                     r0,
                     (r0 + tile).min(data.rows),
                     c0,
                     (c0 + tile).min(data.cols),
                 );
-                crbs.push(translation_crb(
+                translation_crb(
                     template,
                     &gr,
                     &gc,
                     rect,
                     |t| m.variance(t, 0) * (1.0 + 1.0 / groups),
                     |t| tnoise.variance(t, 0),
-                ));
-            }
-        }
+                )
+            })
+            .collect();
         crbs.sort_by(f64::total_cmp);
         crbs[crbs.len() / 2]
     };
