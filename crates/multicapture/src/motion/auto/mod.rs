@@ -1281,11 +1281,10 @@ fn mask_outlier_tiles(
                 acc[tile].0 += f64::from(x - t).powi(2) / var;
                 acc[tile].1 += 1;
             };
-            // (`t` is not NaN, so its position lies on the template)
-            let tile_of = |tr: f64, tc: f64| {
-                (round_nonnegative(tr) / OUTLIER_TILE).min(trows - 1) * tcols
-                    + (round_nonnegative(tc) / OUTLIER_TILE).min(tcols - 1)
-            };
+            // a template position's tile: `tile_row(tr) + tile_col(tc)` (for
+            // a sample that is not NaN, whose position lies on the template)
+            let tile_row = |tr: f64| (round_nonnegative(tr) / OUTLIER_TILE).min(trows - 1) * tcols;
+            let tile_col = |tc: f64| (round_nonnegative(tc) / OUTLIER_TILE).min(tcols - 1);
             // A translation's samples and tiles from taps found once per
             // row and column (`apply` is then exactly `(r + drow, c +
             // dcol)`: the same samples to the bit as `Plane::sample` per
@@ -1294,7 +1293,7 @@ fn mask_outlier_tiles(
                 let col_taps: Vec<_> = (0..cols)
                     .map(|c| {
                         let tc = c as f64 + dcol;
-                        bilinear_taps(tc, cols).map(|t| (t, tile_of(0.0, tc)))
+                        bilinear_taps(tc, cols).map(|t| (t, tile_col(tc)))
                     })
                     .collect();
                 for r in 0..rows {
@@ -1302,15 +1301,15 @@ fn mask_outlier_tiles(
                     let Some(row_taps) = bilinear_taps(tr, rows) else {
                         continue;
                     };
-                    let tile_row = tile_of(tr, 0.0);
+                    let first_tile = tile_row(tr);
                     let template_rows = RowPair::new(template, row_taps);
                     let image_row = &img.data[r * cols..(r + 1) * cols];
                     for c in global::lattice_columns(r, stride, cols) {
-                        if let Some((taps, tile_col)) = col_taps[c] {
+                        if let Some((taps, column_tile)) = col_taps[c] {
                             add(
                                 image_row[c],
                                 template_rows.sample(taps),
-                                tile_row + tile_col,
+                                first_tile + column_tile,
                             );
                         }
                     }
@@ -1321,7 +1320,7 @@ fn mask_outlier_tiles(
                         let (tr, tc) = inverses[j].apply(r as f64, c as f64);
                         let t = template.sample(tr, tc);
                         if !t.is_nan() {
-                            add(img.data[r * cols + c], t, tile_of(tr, tc));
+                            add(img.data[r * cols + c], t, tile_row(tr) + tile_col(tc));
                         }
                     }
                 }

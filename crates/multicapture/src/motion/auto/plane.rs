@@ -47,7 +47,7 @@ pub(crate) fn shifted_taps(shift: f64, count: usize, n: usize) -> AxisTaps {
 /// compiler turns into vector arithmetic ([`RowPair::add_run`]).
 pub(crate) struct ShiftedTaps {
     /// The taps of every position, as [`shifted_taps`] gives them.
-    pub taps: AxisTaps,
+    taps: AxisTaps,
     /// For `i` in `run`: `taps[i] = Some((first + i - run.start, that + 1,
     /// fractions[i - run.start]))`.
     run: std::ops::Range<usize>,
@@ -399,7 +399,7 @@ fn add_row(
 }
 
 /// [`add_row`] for row `r` at the position `(r + drow, c + dcol)`, with the
-/// column taps `col_taps` of `dcol` ([`shifted_taps`]): the same samples to
+/// column taps `col_taps` of `dcol` ([`ShiftedTaps`]): the same samples to
 /// the bit (the taps of [`bilinear_taps`] and `Plane::sample`'s arithmetic).
 #[inline]
 fn add_translated_row(
