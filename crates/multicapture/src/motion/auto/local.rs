@@ -1042,6 +1042,8 @@ type LeaveOneOut = (Vec<Plane>, Vec<(Plane, Plane)>);
 /// (electrons per capture), `vscale[j]` the variance factor of that
 /// compensation, `noise[j]` their variance models, `reference` their
 /// compensated mean (the pass-0 reference) and `ref_noise` its variance model.
+/// `None` where no pixel follows a local vector (the global model holds
+/// everywhere; no all-zero field is built for that).
 #[allow(clippy::needless_range_loop)] // per-group arrays indexed in step
 pub(crate) fn estimate(
     comp: &[Plane],
@@ -1050,7 +1052,7 @@ pub(crate) fn estimate(
     reference: Plane,
     ref_noise: NoiseModel,
     s: &LocalSettings,
-) -> LocalField {
+) -> Option<LocalField> {
     let groups = comp.len();
     let (rows, cols) = (comp[0].rows, comp[0].cols);
     let zero_field = || LocalField {
@@ -1060,7 +1062,7 @@ pub(crate) fn estimate(
         picks: vec![None; rows * cols],
     };
     if groups < 2 {
-        return zero_field();
+        return None;
     }
     let tile = s.tile.max(2);
     let (trows, tcols) = (rows.div_ceil(tile), cols.div_ceil(tile));
@@ -1146,13 +1148,13 @@ pub(crate) fn estimate(
         tracking_may_pay(&nulls, &zero_losses, &noise_only, dof, threshold)
     };
     if !active.contains(&true) {
-        return zero_field();
+        return None;
     }
     // After pass 0: per group, the leave-one-out mean of the other groups
     // pulled back along the field, and its gradients.
     let mut loo: Option<LeaveOneOut> = None;
     let mut traj: Vec<Vec<[f64; 2]>> = vec![vec![[0.0, 0.0]; groups]; trows * tcols];
-    let mut field = zero_field();
+    let mut field: Option<LocalField> = None;
     for pass in 0..s.passes.max(1) {
         let ctx = Ctx {
             ref_noise: if loo.is_some() { loo_noise } else { ref_noise },
@@ -1249,7 +1251,7 @@ pub(crate) fn estimate(
                 }
             }
         }
-        field = next;
+        let field = field.insert(next);
         // Nothing accepted: the field is zero and stays zero (the next
         // reference is this one), so the iteration has reached its fixed point.
         if !accepted.contains(&true) {
@@ -1270,7 +1272,7 @@ pub(crate) fn estimate(
         let grads = refs.par_iter().map(Plane::gradient).collect();
         loo = Some((refs, grads));
     }
-    field
+    field.filter(|f| f.mask.contains(&true))
 }
 
 #[cfg(test)]

@@ -912,7 +912,7 @@ pub fn estimate_motion(
         );
         progress.inc(1);
         progress.finish();
-        Some(f)
+        f
     } else {
         None
     };
@@ -1271,15 +1271,14 @@ fn mask_outlier_tiles(
     let per_group: Vec<Vec<(f64, usize)>> = (0..images.len())
         .into_par_iter()
         .map(|j| {
-            let mut acc = vec![(0.0f64, 0usize); trows * tcols];
+            let mut acc = TileSums::new(trows * tcols);
             let img = &images[j][0];
             let mut add = |x: f32, t: f32, tile: usize| {
                 if x.is_nan() || t.is_nan() {
                     return;
                 }
                 let var = noise[j].variance(t, 0) + tnoise.variance(t, 0);
-                acc[tile].0 += f64::from(x - t).powi(2) / var;
-                acc[tile].1 += 1;
+                acc.add(tile, f64::from(x - t).powi(2) / var);
             };
             // a template position's tile: `tile_row(tr) + tile_col(tc)` (for
             // a sample that is not NaN, whose position lies on the template)
@@ -1325,7 +1324,7 @@ fn mask_outlier_tiles(
                     }
                 }
             }
-            acc
+            acc.into_sums()
         })
         .collect();
     let mut stats = vec![(0.0f64, 0usize); trows * tcols];
@@ -1358,6 +1357,49 @@ fn mask_outlier_tiles(
         }
     }
     out
+}
+
+/// Per-tile sums and counts of terms added tile by tile, the running
+/// tile's kept out of memory (successive samples of a row mostly fall in one
+/// tile): each tile's terms are added in the order of the calls, so the sums
+/// are those of adding each term to its tile's entry in turn, to the bit.
+struct TileSums {
+    sums: Vec<(f64, usize)>,
+    /// the running tile and its sum and count so far
+    tile: usize,
+    sum: f64,
+    count: usize,
+}
+
+impl TileSums {
+    fn new(tiles: usize) -> Self {
+        TileSums {
+            sums: vec![(0.0, 0); tiles],
+            tile: 0,
+            sum: 0.0,
+            count: 0,
+        }
+    }
+
+    /// Adds `term` to tile `tile` (below the count given to `new`).
+    #[inline]
+    fn add(&mut self, tile: usize, term: f64) {
+        if tile != self.tile {
+            self.sums[self.tile] = (self.sum, self.count);
+            (self.sum, self.count) = self.sums[tile];
+            self.tile = tile;
+        }
+        self.sum += term;
+        self.count += 1;
+    }
+
+    /// Per tile: the sum of its terms and their count.
+    fn into_sums(mut self) -> Vec<(f64, usize)> {
+        if let Some(s) = self.sums.get_mut(self.tile) {
+            *s = (self.sum, self.count);
+        }
+        self.sums
+    }
 }
 
 /// Registrations of the groups by tracking: group `j` against the
