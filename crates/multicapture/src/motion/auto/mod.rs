@@ -378,16 +378,19 @@ impl Prepared {
 
     /// Mean charge per capture over the group.
     fn group_mean(&self, g: &Group) -> Plane {
-        let mut p = Plane::filled(self.rows, self.cols, 0.0);
         let s = 1.0 / g.size() as f32;
-        for (o, (&hi, &lo)) in p
+        // (collected, not written into a zeroed plane: one pass over memory)
+        let data = self.q[g.b]
             .data
-            .iter_mut()
-            .zip(self.q[g.b].data.iter().zip(&self.q[g.a].data))
-        {
-            *o = (hi - lo) * s;
+            .iter()
+            .zip(&self.q[g.a].data)
+            .map(|(&hi, &lo)| (hi - lo) * s)
+            .collect();
+        Plane {
+            rows: self.rows,
+            cols: self.cols,
+            data,
         }
-        p
     }
 
     /// Variance model of a group mean (electrons^2 per capture^2).
@@ -2084,20 +2087,28 @@ fn compensated_group_mean(
 fn mean_of(planes: &[Plane], groups: &[Group]) -> Plane {
     let (rows, cols) = (planes[0].rows, planes[0].cols);
     let mut out = Plane::filled(rows, cols, f32::NAN);
-    for (i, o) in out.data.iter_mut().enumerate() {
-        let mut sum = 0.0f64;
-        let mut weight = 0.0f64;
-        for (p, g) in planes.iter().zip(groups) {
-            let v = p.data[i];
-            if !v.is_nan() {
-                sum += f64::from(v) * g.size() as f64;
-                weight += g.size() as f64;
+    let width = cols.max(1);
+    // rows in parallel, each pixel's sum over the planes in their order
+    out.data
+        .par_chunks_mut(width)
+        .enumerate()
+        .for_each(|(r, row)| {
+            for (c, o) in row.iter_mut().enumerate() {
+                let i = r * width + c;
+                let mut sum = 0.0f64;
+                let mut weight = 0.0f64;
+                for (p, g) in planes.iter().zip(groups) {
+                    let v = p.data[i];
+                    if !v.is_nan() {
+                        sum += f64::from(v) * g.size() as f64;
+                        weight += g.size() as f64;
+                    }
+                }
+                if weight > 0.0 {
+                    *o = (sum / weight) as f32;
+                }
             }
-        }
-        if weight > 0.0 {
-            *o = (sum / weight) as f32;
-        }
-    }
+        });
     out
 }
 
