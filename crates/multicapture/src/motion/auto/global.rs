@@ -670,7 +670,12 @@ pub(crate) fn register(
                 })
                 .fold(0.0, f64::max);
             v = next;
-            if reverses || moved < s.tolerance_px || step_z2 < CONVERGED_STEP_Z2 {
+            let converged_z2 = if level == 0 {
+                FINEST_CONVERGED_STEP_Z2
+            } else {
+                CONVERGED_STEP_Z2
+            };
+            if reverses || moved < s.tolerance_px || step_z2 < converged_z2 {
                 break;
             }
         }
@@ -725,6 +730,17 @@ const MAX_COARSE_ITERATIONS: usize = 8;
 /// is far inside the noise, and the iterations of a bilinear-interpolated
 /// loss would only dither around the optimum beyond it.
 const CONVERGED_STEP_Z2: f64 = 0.01;
+
+/// [`CONVERGED_STEP_Z2`] on the finest level: a step of half a standard
+/// deviation. There the template's gradients match the slope of the loss
+/// and Gauss-Newton contracts fast, so the distance left to the optimum
+/// after such a step is a small fraction of it, and another step would
+/// move the estimate by a fraction of its own noise. (Measured on the
+/// motion benchmark's 256x256x16 stack: after first steps of 0.003-0.005 px
+/// and 0.25-0.45 standard deviations, the second steps of the last pass
+/// moved 0.0001-0.0004 px, against a fit standard deviation near 0.01 px;
+/// they were 12 of its 28 steps.)
+const FINEST_CONVERGED_STEP_Z2: f64 = 0.25;
 
 /// A step that undoes the previous one to within this fraction of its
 /// corner motion closes a two-cycle ([`register`]).
