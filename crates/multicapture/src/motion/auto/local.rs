@@ -661,31 +661,56 @@ fn noise_only_trajectory_loss(
     let groups = comp.len();
     let jf = groups as f64;
     let share = 1.0 / ((jf - 1.0) * (jf - 1.0)).max(1.0);
-    let (mut mean, mut var, mut samples) = (0.0, 0.0, 0usize);
-    let mut own = vec![0.0f64; groups];
+    let cols = reference.cols;
+    // per pixel of a row: the sum over the groups of their variance `a_j`
+    let mut total = vec![0.0f64; rect.c1 - rect.c0];
+    // Sums of `s^2` and `s^4` over the samples, a row and group at a time
+    // in chunks: each sample's `s^2` first (a vector loop; 0 for a sample
+    // without data), then the chunk added in `LANES` partial sums (the
+    // terms in another order than the samples', a rounding difference).
+    const CHUNK: usize = 32;
+    const LANES: usize = 4;
+    let (mut s2_sums, mut s4_sums) = ([0.0f64; LANES], [0.0f64; LANES]);
+    let mut samples = 0usize;
+    let mut s2 = [0.0f64; CHUNK];
     for r in rect.r0..rect.r1 {
-        for c in rect.c0..rect.c1 {
-            let t = reference.at(r, c);
-            if t.is_nan() {
-                continue;
+        let span = r * cols + rect.c0..r * cols + rect.c1;
+        let ts = &reference.data[span.clone()];
+        total.fill(0.0);
+        for (vs, m) in vscale.iter().zip(noise) {
+            for ((sum, &v), &t) in total.iter_mut().zip(&vs.data[span.clone()]).zip(ts) {
+                *sum += f64::from(v) * m.variance(t, 0);
             }
-            let lv = loo_noise.variance(t, 0);
-            let mut total = 0.0;
-            for (j, a) in own.iter_mut().enumerate() {
-                *a = f64::from(vscale[j].at(r, c)) * noise[j].variance(t, 0);
-                total += *a;
-            }
-            for (j, &a) in own.iter().enumerate() {
-                if comp[j].at(r, c).is_nan() {
-                    continue;
+        }
+        for ((xs, vs), m) in comp.iter().zip(vscale).zip(noise) {
+            let (xs, vs) = (&xs.data[span.clone()], &vs.data[span.clone()]);
+            for (((xs, vs), ts), total) in xs
+                .chunks(CHUNK)
+                .zip(vs.chunks(CHUNK))
+                .zip(ts.chunks(CHUNK))
+                .zip(total.chunks(CHUNK))
+            {
+                let mut known = 0usize;
+                for ((s2, ((&x, &v), &t)), &total) in
+                    s2.iter_mut().zip(xs.iter().zip(vs).zip(ts)).zip(total)
+                {
+                    let a = f64::from(v) * m.variance(t, 0);
+                    let lv = loo_noise.variance(t, 0);
+                    let ok = !(x.is_nan() || t.is_nan());
+                    let q = (a + (total - a) * share) / (a + lv);
+                    *s2 = if ok { q } else { 0.0 };
+                    known += usize::from(ok);
                 }
-                let s2 = (a + (total - a) * share) / (a + lv);
-                mean += huber_mean * s2;
-                var += 2.0 * s2 * s2;
-                samples += 1;
+                for (i, &q) in s2.iter().enumerate().take(xs.len()) {
+                    s2_sums[i % LANES] += q;
+                    s4_sums[i % LANES] += q * q;
+                }
+                samples += known;
             }
         }
     }
+    let mean = huber_mean * s2_sums.iter().sum::<f64>();
+    let var = 2.0 * s4_sums.iter().sum::<f64>();
     if samples == 0 {
         return (f64::INFINITY, 0.0);
     }
