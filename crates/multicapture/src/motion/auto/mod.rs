@@ -313,8 +313,12 @@ impl Prepared {
     fn new(stack: &CaptureStack) -> Prepared {
         let (n, rows, cols) = (stack.captures(), stack.rows(), stack.cols());
         let sat = stack.meta().saturation_e();
-        // (separate zeroed allocations: cloning one plane would copy it)
-        let mut q: Vec<Plane> = (0..=n).map(|_| Plane::filled(rows, cols, 0.0)).collect();
+        // (separate zeroed allocations, in parallel: cloning one plane
+        // would copy it)
+        let mut q: Vec<Plane> = (0..=n)
+            .into_par_iter()
+            .map(|_| Plane::filled(rows, cols, 0.0))
+            .collect();
         // row r of every plane Q_1..Q_N, filled in parallel over rows
         let mut row_planes: Vec<Vec<&mut [f32]>> =
             (0..rows).map(|_| Vec::with_capacity(n)).collect();
@@ -921,7 +925,12 @@ pub fn estimate_motion(
     };
 
     // ---- per-capture displacement -----------------------------------------
-    let mut displacement = Array4::<f32>::zeros((n, rows, cols, 2));
+    // (zeroed in parallel: one thread's memset of the whole field was a
+    // serial step of the stage)
+    let mut zeros = Vec::with_capacity(n * rows * cols * 2);
+    zeros.par_extend(rayon::iter::repeat_n(0.0f32, n * rows * cols * 2));
+    let mut displacement = Array4::from_shape_vec((n, rows, cols, 2), zeros)
+        .map_err(|e| Error::InvalidStack(format!("internal shape error: {e}")))?;
     let (s1, w1) = time_weights(&lcentres, 1.0);
     displacement
         .outer_iter_mut()
