@@ -1285,12 +1285,10 @@ fn mask_outlier_tiles(
         .map(|j| {
             let mut acc = TileSums::new(trows * tcols);
             let img = &images[j][0];
-            let mut add = |x: f32, t: f32, tile: usize| {
-                if x.is_nan() || t.is_nan() {
-                    return;
-                }
+            // a sample's squared standard residual
+            let z2_term = |x: f32, t: f32| {
                 let var = noise[j].variance(t, 0) + tnoise.variance(t, 0);
-                acc.add(tile, f64::from(x - t).powi(2) / var);
+                f64::from(x - t).powi(2) / var
             };
             // a template position's tile: `tile_row(tr) + tile_col(tc)` (for
             // a sample that is not NaN, whose position lies on the template)
@@ -1307,6 +1305,13 @@ fn mask_outlier_tiles(
                         bilinear_taps(tc, cols).map(|t| (t, tile_col(tc)))
                     })
                     .collect();
+                // Per row: the lattice's samples and tiles, their terms in
+                // one vector loop, and the terms added in column order (the
+                // values and order of a per-sample loop, with the divisions
+                // off the critical path of the template lookups).
+                let (mut xs, mut ts, mut tiles) =
+                    (vec![0.0f32; cols], vec![0.0f32; cols], vec![0usize; cols]);
+                let mut terms = vec![0.0f64; cols];
                 for r in 0..rows {
                     let tr = r as f64 + drow;
                     let Some(row_taps) = bilinear_taps(tr, rows) else {
@@ -1315,13 +1320,23 @@ fn mask_outlier_tiles(
                     let first_tile = tile_row(tr);
                     let template_rows = RowPair::new(template, row_taps);
                     let image_row = &img.data[r * cols..(r + 1) * cols];
+                    let mut m = 0;
                     for c in global::lattice_columns(r, stride, cols) {
                         if let Some((taps, column_tile)) = col_taps[c] {
-                            add(
-                                image_row[c],
-                                template_rows.sample(taps),
-                                first_tile + column_tile,
-                            );
+                            xs[m] = image_row[c];
+                            ts[m] = template_rows.sample(taps);
+                            tiles[m] = first_tile + column_tile;
+                            m += 1;
+                        }
+                    }
+                    let (xs, ts, tiles) = (&xs[..m], &ts[..m], &tiles[..m]);
+                    let terms = &mut terms[..m];
+                    for ((term, &x), &t) in terms.iter_mut().zip(xs).zip(ts) {
+                        *term = z2_term(x, t);
+                    }
+                    for (((&term, &x), &t), &tile) in terms.iter().zip(xs).zip(ts).zip(tiles) {
+                        if !(x.is_nan() || t.is_nan()) {
+                            acc.add(tile, term);
                         }
                     }
                 }
@@ -1329,9 +1344,9 @@ fn mask_outlier_tiles(
                 for r in 0..rows {
                     for c in global::lattice_columns(r, stride, cols) {
                         let (tr, tc) = inverses[j].apply(r as f64, c as f64);
-                        let t = template.sample(tr, tc);
-                        if !t.is_nan() {
-                            add(img.data[r * cols + c], t, tile_row(tr) + tile_col(tc));
+                        let (x, t) = (img.data[r * cols + c], template.sample(tr, tc));
+                        if !(x.is_nan() || t.is_nan()) {
+                            acc.add(tile_row(tr) + tile_col(tc), z2_term(x, t));
                         }
                     }
                 }
