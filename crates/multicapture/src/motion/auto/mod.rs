@@ -1283,7 +1283,11 @@ fn mask_outlier_tiles(
     let per_group: Vec<Vec<(f64, usize)>> = (0..images.len())
         .into_par_iter()
         .map(|j| {
-            let mut acc = TileSums::new(trows * tcols);
+            let mut acc = vec![(0.0f64, 0usize); trows * tcols];
+            let mut add = |tile: usize, term: f64| {
+                acc[tile].0 += term;
+                acc[tile].1 += 1;
+            };
             let img = &images[j][0];
             // a sample's squared standard residual
             let z2_term = |x: f32, t: f32| {
@@ -1336,7 +1340,7 @@ fn mask_outlier_tiles(
                     }
                     for (((&term, &x), &t), &tile) in terms.iter().zip(xs).zip(ts).zip(tiles) {
                         if !(x.is_nan() || t.is_nan()) {
-                            acc.add(tile, term);
+                            add(tile, term);
                         }
                     }
                 }
@@ -1346,12 +1350,12 @@ fn mask_outlier_tiles(
                         let (tr, tc) = inverses[j].apply(r as f64, c as f64);
                         let (x, t) = (img.data[r * cols + c], template.sample(tr, tc));
                         if !(x.is_nan() || t.is_nan()) {
-                            acc.add(tile_row(tr) + tile_col(tc), z2_term(x, t));
+                            add(tile_row(tr) + tile_col(tc), z2_term(x, t));
                         }
                     }
                 }
             }
-            acc.into_sums()
+            acc
         })
         .collect();
     let mut stats = vec![(0.0f64, 0usize); trows * tcols];
@@ -1384,49 +1388,6 @@ fn mask_outlier_tiles(
         }
     }
     out
-}
-
-/// Per-tile sums and counts of terms added tile by tile, the running
-/// tile's kept out of memory (successive samples of a row mostly fall in one
-/// tile): each tile's terms are added in the order of the calls, so the sums
-/// are those of adding each term to its tile's entry in turn, to the bit.
-struct TileSums {
-    sums: Vec<(f64, usize)>,
-    /// the running tile and its sum and count so far
-    tile: usize,
-    sum: f64,
-    count: usize,
-}
-
-impl TileSums {
-    fn new(tiles: usize) -> Self {
-        TileSums {
-            sums: vec![(0.0, 0); tiles],
-            tile: 0,
-            sum: 0.0,
-            count: 0,
-        }
-    }
-
-    /// Adds `term` to tile `tile` (below the count given to `new`).
-    #[inline]
-    fn add(&mut self, tile: usize, term: f64) {
-        if tile != self.tile {
-            self.sums[self.tile] = (self.sum, self.count);
-            (self.sum, self.count) = self.sums[tile];
-            self.tile = tile;
-        }
-        self.sum += term;
-        self.count += 1;
-    }
-
-    /// Per tile: the sum of its terms and their count.
-    fn into_sums(mut self) -> Vec<(f64, usize)> {
-        if let Some(s) = self.sums.get_mut(self.tile) {
-            *s = (self.sum, self.count);
-        }
-        self.sums
-    }
 }
 
 /// Registrations of the groups by tracking: group `j` against the
