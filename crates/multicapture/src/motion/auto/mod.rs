@@ -757,8 +757,9 @@ pub fn estimate_motion(
             }
             tnoise = moving_noise;
             // The first template is blurred by the motion itself; with the
-            // sharp compensated one a smaller group may meet the target.
-            if pass == 1 && regroup {
+            // sharp compensated one a smaller group may meet the target
+            // (groups of single captures cannot get smaller).
+            if pass == 1 && regroup && groups[0].size() > 1 {
                 let (g2, stride2, _) = choose_group(&template, tnoise);
                 if g2 < groups[0].size() {
                     stride = stride2;
