@@ -67,7 +67,8 @@
 //! of a row-scrambled lattice, `k` (1 to 16) chosen so that the Cramer-Rao
 //! bound of the subsample still meets the target (`fit_stride`), so on a
 //! large or bright image the Gauss-Newton sums grow more slowly than the
-//! pixel count. Iterations stop at a tenth of a standard deviation; a
+//! pixel count. Iterations stop after a step of half a standard deviation
+//! on the finest level (a tenth on coarser ones); a
 //! refinement pass that another follows takes one step per group (the
 //! one-step estimator: its fits only feed the next pass). Global
 //! groups are `N / g`, so their cost grows with captures only as fast as
