@@ -122,6 +122,10 @@ pub const TABLE1_ROWS: &[TableRow] = &[
     },
 ];
 
+/// The name, in `table.md` and `table.json`, of the line that gives the
+/// paper's figure of a perfect estimate ([`noise_free_paper_std`]).
+pub const NOISE_FREE_ROW: &str = "noise-free estimate (truth in DV)";
+
 /// The rows the paper's published numbers belong to, in the order of
 /// [`TableImage::published`]: 10 ms, 160 ms, estimated and perfect motion
 /// vectors (both with the paper's estimator).
@@ -392,6 +396,10 @@ pub struct ImageResult {
     pub per_seed: Vec<Vec<ImageMetrics>>,
     /// Per row, over the seeds.
     pub stats: Vec<MetricStats>,
+    /// The paper's figure of a perfect, noise-free estimate
+    /// ([`noise_free_paper_std`]), over the seeds: what no unbiased
+    /// estimator is expected to go below.
+    pub noise_free_paper_std: Stat,
     /// Seed 1's images and fields.
     pub figures: Figures,
 }
@@ -405,9 +413,34 @@ pub struct Table1 {
     pub images: Vec<ImageResult>,
 }
 
-/// Per (image, seed): table metrics per row, and the figure material when
-/// asked for (seed 1).
-type SeedRun = (Vec<ImageMetrics>, Option<Figures>);
+/// Per (image, seed): table metrics per row, the noise-free figure
+/// ([`noise_free_paper_std`]), and the figure material when asked for (seed 1).
+type SeedRun = (Vec<ImageMetrics>, f64, Option<Figures>);
+
+/// The paper's figure of a perfect estimate: the truth itself, put into DV
+/// at the full exposure with the stack's own gain
+/// (`truth * electrons_per_level_per_capture * N / gain_e_per_dv`), without
+/// noise or quantization.
+///
+/// The figure mixes DV and levels, so it is not 0 for a perfect image: with
+/// `c` DV per level it is `|c - 1| * std(truth)`. For any image
+/// `c * (truth + e)` whose error `e` has zero mean at every pixel (an
+/// unbiased estimate), the expected square of the figure is this value squared plus `c^2` times
+/// the expected sample variance of `e`, because the error-truth covariance
+/// term has zero mean. So no unbiased estimator is expected to beat it, and
+/// one can only beat it by a bias that correlates negatively with the truth
+/// (the paper estimator's clamping at 0, say).
+pub fn noise_free_paper_std(stack: &CaptureStack, truth: ArrayView2<f32>) -> Result<f64> {
+    let meta = stack.meta();
+    let electrons_per_level = meta
+        .truth
+        .as_ref()
+        .map(|t| t.electrons_per_level_per_capture)
+        .ok_or_else(|| Error::param("truth", "the stack has no truth section"))?;
+    let dv_per_level = electrons_per_level * stack.captures() as f64 / meta.gain_e_per_dv;
+    let ideal = truth.mapv(|v| (f64::from(v) * dv_per_level) as f32);
+    metrics::paper_std(ideal.view(), truth)
+}
 
 fn run_one(
     cfg: &Table1Config,
@@ -459,12 +492,13 @@ fn run_one(
             fields.push(r.output.paper_field);
         }
     }
+    let noise_free = noise_free_paper_std(&sim.stack, sim.truth.view())?;
     let figures = keep_figures.then(|| Figures {
         truth: sim.truth.clone(),
         levels,
         fields,
     });
-    Ok((table, figures))
+    Ok((table, noise_free, figures))
 }
 
 /// Runs the table: every image x seed in parallel (each run is
@@ -499,10 +533,12 @@ pub fn run_table1(cfg: &Table1Config, progress: &dyn Progress) -> Result<Table1>
     let mut images = Vec::with_capacity(cfg.images.len());
     for image in &cfg.images {
         let mut per_seed = Vec::new();
+        let mut noise_free = Vec::new();
         let mut figures = None;
         for _ in 0..cfg.seeds {
-            let (m, f) = runs.next().expect("one run per (image, seed)")?;
+            let (m, nf, f) = runs.next().expect("one run per (image, seed)")?;
             per_seed.push(m);
+            noise_free.push(nf);
             figures = figures.or(f);
         }
         let stats = (0..cfg.rows.len())
@@ -512,6 +548,7 @@ pub fn run_table1(cfg: &Table1Config, progress: &dyn Progress) -> Result<Table1>
             image: *image,
             per_seed,
             stats,
+            noise_free_paper_std: Stat::of(&noise_free),
             figures: figures.expect("seed 1 keeps its figures"),
         });
     }
@@ -542,21 +579,33 @@ fn pm(s: &Stat, digits: usize) -> String {
 
 impl Table1 {
     /// `table.json`: `{image: {row: {metric: {"mean", "std"}}}}`, images,
-    /// rows and metrics in table order (a non-finite value is `null`).
+    /// rows and metrics in table order (a non-finite value is `null`), then
+    /// per image the line [`NOISE_FREE_ROW`] with its `paper_std` alone.
     pub fn to_json(&self) -> Result<String> {
+        #[derive(Serialize)]
+        #[serde(untagged)]
+        enum Line {
+            Row(MetricStats),
+            NoiseFree { paper_std: Stat },
+        }
         let doc = Ordered(
             self.images
                 .iter()
                 .map(|im| {
-                    let rows = Ordered(
-                        self.config
-                            .rows
-                            .iter()
-                            .zip(&im.stats)
-                            .map(|(r, s)| (r.name, *s))
-                            .collect(),
-                    );
-                    (im.image.name, rows)
+                    let mut lines: Vec<(&str, Line)> = self
+                        .config
+                        .rows
+                        .iter()
+                        .zip(&im.stats)
+                        .map(|(r, s)| (r.name, Line::Row(*s)))
+                        .collect();
+                    lines.push((
+                        NOISE_FREE_ROW,
+                        Line::NoiseFree {
+                            paper_std: im.noise_free_paper_std,
+                        },
+                    ));
+                    (im.image.name, Ordered(lines))
                 })
                 .collect(),
         );
@@ -680,6 +729,20 @@ impl Table1 {
             }
             s.push('\n');
         }
+        s.push_str(&format!("| {NOISE_FREE_ROW} |"));
+        for im in &self.images {
+            s.push_str(&format!(" {} | – | – |", pm(&im.noise_free_paper_std, 3)));
+        }
+        s.push_str(
+            "\n\nThe figure mixes DV and scene levels, so a perfect image does not score 0: \
+             the last line is the figure of the truth itself, put into DV with the stack's \
+             gain (c DV per level), which is |c - 1| x std(truth). For an unbiased estimate \
+             the expected square of the figure is that line's square plus c^2 times the \
+             error's variance (the error-truth covariance has zero mean), so no unbiased \
+             estimator is expected to score below it; a lower figure comes from a bias that \
+             is negatively correlated with the truth, such as clamping negative estimates \
+             to 0 where the truth is 0.\n",
+        );
         type Pick = fn(&MetricStats) -> &Stat;
         let others: [(&str, Pick, usize); 3] = [
             ("RMSE, scene levels", |m| &m.rmse, 3),
