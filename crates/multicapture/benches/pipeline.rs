@@ -2,14 +2,17 @@
 //! captures, linear motion 4,4, cameraman-like texture (a built-in chart, so
 //! no data files are needed). Stages: the paper's block matcher, `convert` +
 //! `qModifier`, the paper's estimator, the optimal tracked estimator (oracle
-//! tracks) and the whole `reconstruct` for paper / oracle / auto motion.
+//! tracks), the per-pixel blue estimator and the own ramps with the jump
+//! test (the static candidate of auto motion) and the whole `reconstruct`
+//! for paper / oracle / auto motion.
 //! The paper's code takes about 57 s for one such run on GNU Octave (31.5 s of
 //! it in block matching).
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use multicapture::NoProgress;
 use multicapture::estimate::paper::blur_free_im_const;
-use multicapture::estimate::tracked::{TrackedOptions, reconstruct_tracked};
+use multicapture::estimate::tracked::{TrackedOptions, reconstruct_own_ramps, reconstruct_tracked};
+use multicapture::estimate::{PixelEstimator, reconstruct_pixels};
 use multicapture::motion::{blockmatch, differential_images};
 use multicapture::pipeline::{
     self, EstimatorKind, MotionMethod, ReconstructOptions, stack_in_dv, truth_displacement,
@@ -62,6 +65,16 @@ fn stages(c: &mut Criterion) {
             reconstruct_tracked(stack, truth.view(), &TrackedOptions::default(), &NoProgress)
                 .unwrap()
         })
+    });
+    g.bench_function("estimator_per_pixel_blue", |b| {
+        b.iter(|| reconstruct_pixels(stack, PixelEstimator::Blue, &NoProgress).unwrap())
+    });
+    let jump = TrackedOptions {
+        jump_sigma: Some(pipeline::JUMP_SIGMA),
+        ..TrackedOptions::default()
+    };
+    g.bench_function("own_ramps_with_jump_test", |b| {
+        b.iter(|| reconstruct_own_ramps(stack, &jump, &NoProgress).unwrap())
     });
     for (name, estimator, motion) in [
         (

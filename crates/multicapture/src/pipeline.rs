@@ -19,7 +19,7 @@ use crate::error::{Error, Result};
 use crate::estimate::paper::{PaperMotion, paper_pipeline};
 use crate::estimate::tracked::{
     StaticPreference, TrackedOptions, own_ramp_where_track_fails, prefer_static_where_consistent,
-    reconstruct_tracked,
+    reconstruct_own_ramps, reconstruct_tracked,
 };
 use crate::estimate::{PixelEstimator, Reconstruction, reconstruct_pixels};
 use crate::motion::{MotionField, oracle};
@@ -245,7 +245,7 @@ pub fn reconstruct(
                     TRACK_FIT_SIGMA,
                     local,
                 )?;
-                let fixed = reconstruct_pixels(stack, PixelEstimator::Blue, progress)?;
+                let fixed = reconstruct_own_ramps(stack, &tracked, progress)?;
                 prefer_static_where_consistent(
                     &mut reconstruction,
                     &fixed,

@@ -168,6 +168,22 @@ struct Sample {
 }
 
 impl Sample {
+    /// The sample of a point at a whole pixel (flat index `pixel`): that
+    /// pixel's charge `value_e` alone, weight 1.
+    fn whole_pixel(capture: usize, pixel: usize, value_e: f64) -> Sample {
+        let mut taps = [(0usize, 0f32); MAX_TAPS];
+        taps[0] = (pixel, 1.0);
+        Sample {
+            capture,
+            value_e,
+            taps,
+            n_taps: 1,
+            w2: 1.0,
+            offset_px: [0.0, 0.0],
+            position_var_e2: 0.0,
+        }
+    }
+
     /// Sum over pixels covered by both samples of the product of weights.
     fn shared_weight(&self, other: &Sample) -> f64 {
         let mut s = 0.0;
@@ -453,14 +469,96 @@ pub fn reconstruct_tracked(
             ),
         ));
     }
-    if let Some(s) = opts.jump_sigma
-        && !(s.is_finite() && s > 0.0)
-    {
-        return Err(Error::param("jump_sigma", format!("{s} (must be > 0)")));
-    }
+    check_jump_sigma(opts)?;
     let inputs = TrackInputs::new(stack);
+    Ok(every_pixel(
+        stack,
+        "tracked estimate",
+        progress,
+        |_, _: &mut ()| {},
+        |r, c, _, scratch| {
+            let at = |k: usize| {
+                (
+                    displacement[[k - 1, r, c, 0]],
+                    displacement[[k - 1, r, c, 1]],
+                )
+            };
+            inputs.output(&inputs.track(r, c, at, opts, scratch))
+        },
+    ))
+}
 
-    progress.start("tracked estimate", rows as u64);
+/// Every pixel's own ramp: the point seen at capture 1 held still, with the
+/// jump test and saturation handling of `opts`, so the static estimate up to
+/// the first change of what the pixel sees (where the per-pixel `blue`
+/// estimator averages over the whole exposure). The same numbers as
+/// [`reconstruct_tracked`] along a zero displacement, read a row at a time.
+pub fn reconstruct_own_ramps(
+    stack: &CaptureStack,
+    opts: &TrackedOptions,
+    progress: &dyn Progress,
+) -> Result<Reconstruction> {
+    check_jump_sigma(opts)?;
+    let inputs = TrackInputs::new(stack);
+    let (n, cols) = (inputs.captures, stack.cols());
+    let wells = &inputs.wells;
+    Ok(every_pixel(
+        stack,
+        "own ramps",
+        progress,
+        // the row's well charges, frame-major: (N + 1) x cols
+        |r, row: &mut Vec<f64>| {
+            row.clear();
+            row.extend((0..=n).flat_map(|k| (0..cols).map(move |c| wells.at(k, r, c))));
+        },
+        |r, c, row, scratch| {
+            scratch.samples.clear();
+            for k in 1..=n {
+                let well = row[k * cols + c];
+                if well >= inputs.saturation_e {
+                    continue;
+                }
+                let charge = if wells.destructive {
+                    well
+                } else {
+                    well - row[(k - 1) * cols + c]
+                };
+                scratch.samples.push(Sample::whole_pixel(
+                    k,
+                    r * cols + c,
+                    charge - inputs.noise.dark_e,
+                ));
+            }
+            inputs.output(&estimate_track(
+                &scratch.samples,
+                &inputs.noise,
+                opts,
+                &mut scratch.kept,
+            ))
+        },
+    ))
+}
+
+fn check_jump_sigma(opts: &TrackedOptions) -> Result<()> {
+    match opts.jump_sigma {
+        Some(s) if !(s.is_finite() && s > 0.0) => {
+            Err(Error::param("jump_sigma", format!("{s} (must be > 0)")))
+        }
+        _ => Ok(()),
+    }
+}
+
+/// `pixel(r, c, row, scratch)` for every pixel, rows in parallel, into a
+/// reconstruction; `prepare(r, row)` first fills a per-row buffer.
+fn every_pixel<R: Default>(
+    stack: &CaptureStack,
+    label: &str,
+    progress: &dyn Progress,
+    prepare: impl Fn(usize, &mut R) + Sync,
+    pixel: impl Fn(usize, usize, &R, &mut TrackScratch) -> TrackOutput + Sync,
+) -> Reconstruction {
+    let (n, rows, cols) = (stack.captures(), stack.rows(), stack.cols());
+    progress.start(label, rows as u64);
     let mut image = Array2::<f32>::zeros((rows, cols));
     let mut variance = Array2::<f32>::zeros((rows, cols));
     let mut chi2 = Array2::<f32>::zeros((rows, cols));
@@ -476,20 +574,10 @@ pub fn reconstruct_tracked(
         .enumerate()
         .for_each(|(r, ((((mut im, mut var), mut ch), mut df), mut kp))| {
             let mut scratch = TrackScratch::new(n);
+            let mut row = R::default();
+            prepare(r, &mut row);
             for c in 0..cols {
-                let st = inputs.track(
-                    r,
-                    c,
-                    |k| {
-                        (
-                            displacement[[k - 1, r, c, 0]],
-                            displacement[[k - 1, r, c, 1]],
-                        )
-                    },
-                    opts,
-                    &mut scratch,
-                );
-                let out = inputs.output(&st);
+                let out = pixel(r, c, &row, &mut scratch);
                 im[c] = out.image_dv;
                 var[c] = out.variance_dv2;
                 ch[c] = out.chi2;
@@ -499,13 +587,13 @@ pub fn reconstruct_tracked(
             progress.inc(1);
         });
     progress.finish();
-    Ok(Reconstruction {
+    Reconstruction {
         image_dv: image,
         variance_dv2: Some(variance),
         chi2: Some(chi2),
         dof: Some(dof),
         kept_reads: kept,
-    })
+    }
 }
 
 /// What every pixel's track reads: the wells, their noise and saturation,
@@ -779,13 +867,19 @@ pub fn own_ramp_where_track_fails(
 /// of its track.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StaticPreference {
-    /// Half size of the square neighbourhood whose mean `z^2` is tested.
+    /// Half size of the square neighbourhood whose `z^2` are pooled.
     pub half_window: usize,
-    /// The neighbourhood test: mean `z^2` within this many of its standard
-    /// errors (`sqrt(2 / M)` for `M` pixels) of 1.
+    /// The neighbourhood test: the sum of the `M` pooled `z^2`, a chi-square
+    /// with `M` degrees of freedom where the region is static, must stay
+    /// below its upper quantile at the level of a standard normal beyond
+    /// this many standard deviations (Wilson-Hilferty).
     pub neighbourhood_sigma: f64,
     /// The pixel's own test: `|z|` at most this.
     pub own_sigma: f64,
+    /// A neighbour is pooled when its static estimate differs from the
+    /// pixel's by at most this many standard deviations of the difference:
+    /// it sees the same radiance, so it is part of the same region.
+    pub similar_sigma: f64,
 }
 
 impl Default for StaticPreference {
@@ -794,7 +888,28 @@ impl Default for StaticPreference {
             half_window: 2,
             neighbourhood_sigma: 3.0,
             own_sigma: 3.0,
+            similar_sigma: 3.0,
         }
+    }
+}
+
+impl StaticPreference {
+    /// The fewest pooled pixels (the pixel itself included) the test needs:
+    /// a quarter of the window, rounded up. A pixel in the corner of a
+    /// uniform region pools its own quadrant, `(h + 1)^2` pixels, which is
+    /// more; fewer means a thin structure or an outlier, and those keep the
+    /// track.
+    pub fn min_pooled(&self) -> usize {
+        let side = 2 * self.half_window + 1;
+        (side * side).div_ceil(4)
+    }
+
+    /// The largest mean `z^2` of `m` pooled pixels the neighbourhood test
+    /// accepts: the Wilson-Hilferty approximation of the chi-square quantile
+    /// with `m` degrees of freedom, divided by `m`.
+    pub fn max_mean_z2(&self, m: usize) -> f64 {
+        let a = 2.0 / (9.0 * m as f64);
+        (1.0 - a + self.neighbourhood_sigma * a.sqrt()).powi(3)
     }
 }
 
@@ -802,17 +917,24 @@ impl Default for StaticPreference {
 /// data cannot tell them apart: where a pixel and its neighbourhood see one
 /// radiance throughout (a uniform region, where motion is unobservable), the
 /// static ramp is continuous over all captures and has far less read noise
-/// than a track broken into short segments.
+/// than a track broken into short segments. `fixed` is the static estimate,
+/// [`reconstruct_own_ramps`] with estimated motion (the ramp ends where what
+/// the pixel sees changes, as a moving edge arrives).
 ///
 /// Under "the pixel sees one radiance throughout" the static BLUE is
 /// efficient, so `z = (mu_track - mu_static) / sqrt(Var_track - Var_static)`
 /// is standard normal (the Hausman test). A pixel takes the static estimate
-/// when its neighbourhood's mean `z^2` is consistent with 1 *and* its own
-/// `|z|` is small. Deciding from the neighbourhood, not from the pixel alone,
-/// matters: a per-pixel pretest keeps the track exactly where its noise made
-/// it disagree, i.e. it selects the track's largest errors. The guard on the
-/// pixel's own `z` bounds the bias where a textured pixel borders a flat
-/// region. Pixels where the static ramp is the noisier one keep the track.
+/// when the `z^2` pooled over its neighbourhood are consistent with a
+/// chi-square *and* its own `|z|` is small. Deciding from the neighbourhood,
+/// not from the pixel alone, matters: a per-pixel pretest keeps the track
+/// exactly where its noise made it disagree, i.e. it selects the track's
+/// largest errors. Only neighbours whose static estimates agree with the
+/// pixel's are pooled: a uniform region ends at an edge, and the pixels
+/// beyond it (the moving edge itself) say nothing about whether this side is
+/// static; pooling them kept tracks in two-pixel bands along every edge. The
+/// guard on the pixel's own `z` bounds the bias where a textured pixel
+/// borders a flat region. Pixels where the static ramp is the noisier one
+/// keep the track.
 pub fn prefer_static_where_consistent(
     tracked: &mut Reconstruction,
     fixed: &Reconstruction,
@@ -833,25 +955,32 @@ pub fn prefer_static_where_consistent(
         }
     });
     let h = pref.half_window;
-    let mut take = Array2::from_elem((rows, cols), false);
-    take.indexed_iter_mut().for_each(|((r, c), t)| {
+    let similar2 = pref.similar_sigma * pref.similar_sigma;
+    let min_pooled = pref.min_pooled();
+    let takes = |r: usize, c: usize| -> bool {
         let own = z2[[r, c]];
         if !(own.is_finite() && own.sqrt() <= pref.own_sigma) {
-            return;
+            return false;
         }
+        let (level, var) = (f64::from(fixed.image_dv[[r, c]]), f64::from(vs[[r, c]]));
         let (mut sum, mut m) = (0.0, 0usize);
         for rr in r.saturating_sub(h)..(r + h + 1).min(rows) {
             for cc in c.saturating_sub(h)..(c + h + 1).min(cols) {
                 let v = z2[[rr, cc]];
-                if v.is_finite() {
+                let diff = f64::from(fixed.image_dv[[rr, cc]]) - level;
+                if v.is_finite() && diff * diff <= similar2 * (var + f64::from(vs[[rr, cc]])) {
                     sum += v;
                     m += 1;
                 }
             }
         }
-        let mean = sum / m as f64;
-        *t = mean <= 1.0 + pref.neighbourhood_sigma * (2.0 / m as f64).sqrt();
-    });
+        m >= min_pooled && sum / m as f64 <= pref.max_mean_z2(m)
+    };
+    let take: Vec<bool> = (0..rows)
+        .into_par_iter()
+        .flat_map_iter(|r| (0..cols).map(move |c| takes(r, c)))
+        .collect();
+    let take = Array2::from_shape_vec((rows, cols), take).expect("rows x cols");
     for ((r, c), &t) in take.indexed_iter() {
         if !t {
             continue;
@@ -1064,6 +1193,54 @@ mod tests {
             assert!((a - b).abs() <= 1e-4 * b.abs(), "{a} vs {b}");
         }
         assert_eq!(t.kept_reads, p.kept_reads);
+        // Without a jump test the own ramps are the zero-displacement tracks.
+        let own =
+            reconstruct_own_ramps(&sim.stack, &TrackedOptions::default(), &NoProgress).unwrap();
+        assert_eq!(own.image_dv, t.image_dv);
+        assert_eq!(own.kept_reads, t.kept_reads);
+    }
+
+    /// The row-at-a-time own ramps give the bits of the general tracks along
+    /// a zero displacement, with the jump test firing (the scene moves) and
+    /// saturated reads dropping out, in both read modes.
+    #[test]
+    fn own_ramps_are_the_zero_displacement_tracks() {
+        let (n, px) = (16, 20);
+        let scene = texture(px + 8, 2);
+        let positions: Vec<[f64; 2]> = (0..n).map(|k| [0.0, (k / 4) as f64]).collect();
+        let opts = TrackedOptions {
+            jump_sigma: Some(4.0),
+            ..TrackedOptions::default()
+        };
+        for mode in [ReadMode::Nondestructive, ReadMode::Destructive] {
+            let sim = simulate_scene(
+                &scene,
+                Window {
+                    row: 1,
+                    col: 1,
+                    rows: px,
+                    cols: px,
+                },
+                None,
+                &positions,
+                &SensorConfig {
+                    full_well_e: Some(9000.0),
+                    mode,
+                    ..sensor(7, n)
+                },
+                &NoProgress,
+            )
+            .unwrap();
+            let zero = Array4::<f32>::zeros((n, px, px, 2));
+            let t = reconstruct_tracked(&sim.stack, zero.view(), &opts, &NoProgress).unwrap();
+            let own = reconstruct_own_ramps(&sim.stack, &opts, &NoProgress).unwrap();
+            assert_eq!(own.image_dv, t.image_dv, "{mode:?}");
+            assert_eq!(own.variance_dv2, t.variance_dv2, "{mode:?}");
+            assert_eq!(own.chi2, t.chi2, "{mode:?}");
+            assert_eq!(own.kept_reads, t.kept_reads, "{mode:?}");
+            // Both the jump test and the well cut some ramps short.
+            assert!(own.kept_reads.iter().any(|&k| k > 0 && k < n as u16), "{mode:?}");
+        }
     }
 
     /// The O(N) sweep against a dense GLS solve of the track covariance built
@@ -1308,7 +1485,7 @@ mod tests {
     }
 
     /// One row of `cols` static pixels with mean `mu_of(col, capture)`,
-    /// reconstructed along zero displacement with the 4-sigma jump test.
+    /// reconstructed as own ramps with the 4-sigma jump test.
     fn static_row_with_jump_test(
         cols: usize,
         seed: u64,
@@ -1318,12 +1495,11 @@ mod tests {
         let data =
             crate::estimate::testutil::make_stack(1, cols, 16, &meta, seed, |_, c, k| mu_of(c, k));
         let stack = CaptureStack::new(data, meta).unwrap();
-        let zero = Array4::<f32>::zeros((16, 1, cols, 2));
         let opts = TrackedOptions {
             jump_sigma: Some(4.0),
             ..TrackedOptions::default()
         };
-        reconstruct_tracked(&stack, zero.view(), &opts, &NoProgress).unwrap()
+        reconstruct_own_ramps(&stack, &opts, &NoProgress).unwrap()
     }
 
     /// From capture `from` on an occluder 4x brighter covers every pixel of a
@@ -1541,6 +1717,83 @@ mod tests {
         eprintln!("{failing} of {n} sliding tracks fail their fit, {replaced} replaced");
         assert!(failing as f64 > 0.1 * n as f64, "only {failing} fail");
         assert!((replaced as f64) < 0.01 * n as f64, "{replaced} replaced");
+    }
+
+    /// A reconstruction with the given images and variances (DV, DV^2).
+    fn with_images(image: Array2<f32>, variance: Array2<f32>) -> Reconstruction {
+        let dim = image.dim();
+        Reconstruction {
+            image_dv: image,
+            variance_dv2: Some(variance),
+            chi2: Some(Array2::zeros(dim)),
+            dof: Some(Array2::from_elem(dim, 15)),
+            kept_reads: Array2::from_elem(dim, 16),
+        }
+    }
+
+    /// A uniform region (static 100 DV, its tracks within 0.35 sd of it)
+    /// beside a moving edge (columns 10.., static 500 DV, tracks 7 sd
+    /// away), and one isolated pixel of its own level inside the region.
+    /// The region takes its static estimates right up to the edge: the
+    /// edge's pixels see another radiance and are not pooled. The edge and
+    /// the isolated pixel (too few pixels like it to pool) keep their tracks.
+    #[test]
+    fn static_preference_pools_only_the_same_region() {
+        let (rows, cols) = (9, 16);
+        let edge = 10;
+        let fixed_level = |r: usize, c: usize| match (r, c) {
+            (4, 4) => 300.0,
+            (_, c) if c >= edge => 500.0,
+            _ => 100.0,
+        };
+        let fixed = with_images(
+            Array2::from_shape_fn((rows, cols), |(r, c)| fixed_level(r, c)),
+            Array2::from_elem((rows, cols), 1.0),
+        );
+        // Var_track - Var_static = 2, so a difference of d is z = d / sqrt(2).
+        let offset = |c: usize| if c >= edge { 7.0 } else { 0.5 } * 2f32.sqrt();
+        let mut tracked = with_images(
+            Array2::from_shape_fn((rows, cols), |(r, c)| fixed_level(r, c) + offset(c)),
+            Array2::from_elem((rows, cols), 3.0),
+        );
+        let before = tracked.image_dv.clone();
+        prefer_static_where_consistent(&mut tracked, &fixed, &StaticPreference::default());
+        for r in 0..rows {
+            for c in 0..cols {
+                let took = tracked.image_dv[[r, c]] == fixed.image_dv[[r, c]];
+                let want = c < edge && (r, c) != (4, 4);
+                assert_eq!(took, want, "({r}, {c})");
+                if !took {
+                    assert_eq!(tracked.image_dv[[r, c]], before[[r, c]]);
+                }
+            }
+        }
+        // Pooling the whole window, as before: the two columns next to the
+        // edge keep their tracks (mean z^2 of 10 pixels at 49 and 15 at
+        // 0.25 is far above the test's bound).
+        let pooled = StaticPreference {
+            similar_sigma: f64::INFINITY,
+            ..StaticPreference::default()
+        };
+        let mut all = with_images(before.clone(), Array2::from_elem((rows, cols), 3.0));
+        prefer_static_where_consistent(&mut all, &fixed, &pooled);
+        assert_eq!(all.image_dv[[2, edge - 1]], before[[2, edge - 1]]);
+        assert_eq!(all.image_dv[[2, edge - 3]], fixed.image_dv[[2, edge - 3]]);
+    }
+
+    /// The neighbourhood bound against the exact chi-square quantile at the
+    /// normal's 3-sigma level (scipy.stats.chi2.ppf(norm.cdf(3), m) / m).
+    #[test]
+    fn neighbourhood_bound_is_the_chi_square_quantile() {
+        let pref = StaticPreference::default();
+        for (m, exact) in [(7, 3.368_604), (9, 3.010_370), (25, 2.063_661)] {
+            let got = pref.max_mean_z2(m);
+            assert!(
+                (got / exact - 1.0).abs() < 0.01,
+                "m = {m}: {got} vs {exact}"
+            );
+        }
+        assert_eq!(pref.min_pooled(), 7);
     }
 
     #[test]

@@ -703,9 +703,12 @@ fn diagnose_one(path: &str) {
         loaded.motion_field.as_ref().map(|f| f.view()),
     )
     .unwrap();
-    let fixed = crate::estimate::reconstruct_pixels(
+    let fixed = crate::estimate::tracked::reconstruct_own_ramps(
         &loaded.stack,
-        crate::estimate::PixelEstimator::Blue,
+        &TrackedOptions {
+            jump_sigma: Some(4.0),
+            ..TrackedOptions::default()
+        },
         &NoProgress,
     )
     .unwrap();
