@@ -89,9 +89,10 @@
 //! # Static where the data cannot tell
 //!
 //! [`prefer_static_where_consistent`] (used with estimated motion) keeps a
-//! pixel's own continuous ramp where it and its neighbourhood agree with the
-//! track: in a uniform region motion is unobservable and a track broken into
-//! short segments only adds read noise.
+//! pixel's own continuous ramp ([`reconstruct_own_ramps`]: up to its first
+//! jump) where it and the neighbours that see the same radiance agree with
+//! the track: in a uniform region motion is unobservable and a track broken
+//! into short segments only adds read noise.
 
 use ndarray::{Array2, ArrayView3, ArrayView4, Axis};
 use rayon::prelude::*;
@@ -432,8 +433,15 @@ fn estimate_track(
                 opts.jump_min_samples,
                 kept,
             );
-            // A fresh pilot on the kept samples: data-independent weights.
-            (kept.as_slice(), sweep(kept, shot(0.0), noise))
+            // A fresh pilot on the kept samples: data-independent weights
+            // (the first pilot where the test kept every sample: `kept` is
+            // then `samples`).
+            let pilot = if kept.len() == samples.len() {
+                pilot
+            } else {
+                sweep(kept, shot(0.0), noise)
+            };
+            (kept.as_slice(), pilot)
         }
         None => (samples, pilot),
     };
@@ -1239,7 +1247,10 @@ mod tests {
             assert_eq!(own.chi2, t.chi2, "{mode:?}");
             assert_eq!(own.kept_reads, t.kept_reads, "{mode:?}");
             // Both the jump test and the well cut some ramps short.
-            assert!(own.kept_reads.iter().any(|&k| k > 0 && k < n as u16), "{mode:?}");
+            assert!(
+                own.kept_reads.iter().any(|&k| k > 0 && k < n as u16),
+                "{mode:?}"
+            );
         }
     }
 
