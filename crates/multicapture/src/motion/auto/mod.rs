@@ -848,6 +848,42 @@ pub fn estimate_motion(
         if chosen.is_none() && sig_t {
             chosen = Some(translation);
         }
+        // The Wald test asks whether the groups' fits differ. On a texture
+        // whose aliases fit alike (a periodic pattern finer than the coarse
+        // pyramid levels, which average it away) the fits of a static
+        // scene can land on different aliases and differ "significantly"
+        // while the motion-compensated template they build explains the
+        // data far worse than no motion does. A motion that fits worse
+        // than the static template (the mean of all captures) by more than
+        // the spread of the loss itself (`sigma sqrt(2 L)` for a
+        // chi-square-like loss `L`; a looser bound than a test between
+        // nested fits, as the two templates' noise is modelled alike but
+        // not exactly: at 1 e- per level the fits of a true motion can
+        // come out 0.2% above the static loss) is no motion.
+        if let Some(fit) = &chosen {
+            let stride = fit.stride.max(rows * cols / GROSS_MISFIT_SAMPLES).max(1);
+            let static_loss: f64 = (0..fit.groups.len())
+                .into_par_iter()
+                .map(|j| {
+                    group_loss(
+                        &mean_all,
+                        moving_noise,
+                        &fit.means[j],
+                        data.group_noise(&fit.groups[j]),
+                        &GlobalModel::identity(),
+                        opts.huber_k,
+                        stride,
+                    )
+                })
+                // summed in group order: the same bits on any thread count
+                .collect::<Vec<f64>>()
+                .iter()
+                .sum();
+            let fit_l = fit_loss_on(&data, fit, moving_noise, opts.huber_k, stride);
+            if fit_l > static_loss + opts.significance_sigma * (2.0 * static_loss).sqrt() {
+                chosen = None;
+            }
+        }
         progress.finish();
     }
     let global_significant = chosen.is_some();
@@ -1517,6 +1553,15 @@ fn referred_to_capture_1(warps: &[GlobalModel], centres: &[f64]) -> Vec<GlobalMo
     out
 }
 
+/// Pixels per group (about) on the lattice of the check that a significant
+/// global motion fits the data no worse than the static template (see
+/// `estimate_motion`). It looks for a gross misfit (a motion-compensated
+/// template built on aliases of a periodic texture fitted 17 times worse
+/// than the static one), which a thousand pixels per group show as well as
+/// all of them: on 256x256x16 the check costs 0.8 ms, against 2.2 on every
+/// 16th pixel.
+const GROSS_MISFIT_SAMPLES: usize = 1024;
+
 /// Two fits whose warps place no sensor corner this far apart (pixels)
 /// start in the same basin of the finest level's loss: a quarter of the
 /// shortest period a texture can have on the pixel lattice (2 px), so that
@@ -1617,6 +1662,17 @@ fn group_loss(
 /// mean's pixels against the fit's motion-compensated template at the
 /// warped position, normalised by the noise of both.
 fn fit_loss(data: &Prepared, fit: &GlobalFit, tnoise: NoiseModel, huber_k: f64) -> f64 {
+    fit_loss_on(data, fit, tnoise, huber_k, fit.stride)
+}
+
+/// [`fit_loss`] on the lattice of every `stride`-th pixel.
+fn fit_loss_on(
+    data: &Prepared,
+    fit: &GlobalFit,
+    tnoise: NoiseModel,
+    huber_k: f64,
+    stride: usize,
+) -> f64 {
     (0..fit.groups.len())
         .into_par_iter()
         .map(|j| {
@@ -1628,7 +1684,7 @@ fn fit_loss(data: &Prepared, fit: &GlobalFit, tnoise: NoiseModel, huber_k: f64) 
                 noise,
                 &fit.warps[j],
                 huber_k,
-                fit.stride,
+                stride,
             )
         })
         // summed in group order: the same bits on any thread count

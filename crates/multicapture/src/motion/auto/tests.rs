@@ -820,6 +820,35 @@ fn paper_checker_whole_pixel_steps() {
     assert!(e < 0.05 && e < z / 20.0, "EPE {e} (zero field {z})");
 }
 
+/// Regression (`reproduce`-style check on a scene outside `../shared`:
+/// the built-in checker, 2-pixel squares, a 128x128 window without the
+/// paper's border, nothing moving): the pyramid's coarse levels average the
+/// checker away, the per-capture fits landed on different aliases of the
+/// pattern (up to 30 px off), passed the Wald test, and auto + blue came
+/// out 4 dB below `--motion none`. A motion whose template explains the
+/// data worse than the static one is now no motion.
+#[test]
+fn static_periodic_checker_gives_zero_motion() {
+    use crate::simulate::{Chart, MotionSpec, SceneSpec, SimConfig, Window, simulate};
+    let cfg = SimConfig {
+        window: Some(Window {
+            row: 1,
+            col: 1,
+            rows: 128,
+            cols: 128,
+        }),
+        border: None,
+        motion: MotionSpec::None,
+        ..SimConfig::paper_setup(SceneSpec::Chart(Chart::Checker), 1, 1, 3)
+    };
+    let sim = simulate(&cfg, &NoProgress).unwrap();
+    let est = estimate_motion(&sim.stack, &AutoMotionOptions::default(), &NoProgress).unwrap();
+    assert!(!est.global_significant);
+    let zero = Array4::<f32>::zeros(est.displacement.dim());
+    let e = epe(&est.displacement, &zero, None);
+    assert!(e < 0.01, "EPE {e}");
+}
+
 #[test]
 fn translated_group_means_are_the_per_pixel_samples() {
     // The row/column-tap path of `compensated_group_mean` (all warps
