@@ -29,7 +29,10 @@
 //!    extrapolated motion; the tracked start is kept where its robust loss is
 //!    lower by more than chance. The motion is kept only if the groups' fitted
 //!    parameters differ by more than their noise (a Wald test with `m (J - 1)`
-//!    degrees of freedom), so a static scene gives exactly zero (and its
+//!    degrees of freedom) and its compensated template does not fit the data
+//!    grossly worse than the static one (fits that landed on aliases of a
+//!    periodic texture differ significantly too), so a static scene gives
+//!    exactly zero (and its
 //!    fit stops refining once neither the translation nor the richer
 //!    model's pre-test passes at the pre-test's lowered threshold); a richer
 //!    model (rotation, affine) must pass the same test on its extra
