@@ -425,9 +425,9 @@ type SeedRun = (Vec<ImageMetrics>, f64, Option<Figures>);
 /// The figure mixes DV and levels, so it is not 0 for a perfect image: with
 /// `c` DV per level it is `|c - 1| * std(truth)`. For any image
 /// `c * (truth + e)` whose error `e` has zero mean at every pixel (an
-/// unbiased estimate), the expected square of the figure is this value squared plus `c^2` times
-/// the expected sample variance of `e`, because the error-truth covariance
-/// term has zero mean. So no unbiased estimator is expected to beat it, and
+/// unbiased estimate), the expected square of the figure is this value
+/// squared plus `c^2` times the expected sample variance of `e`, because the
+/// error-truth covariance term has zero mean. So no unbiased estimator is expected to beat it, and
 /// one can only beat it by a bias that correlates negatively with the truth
 /// (the paper estimator's clamping at 0, say).
 pub fn noise_free_paper_std(stack: &CaptureStack, truth: ArrayView2<f32>) -> Result<f64> {
