@@ -56,7 +56,10 @@
 //!    increments choose between the two nearest whole pixels
 //!    (`whole_pixel_captures`: a motion sampled once per capture, as in the
 //!    paper's model, steps by whole pixels, and the tracked estimator reads
-//!    the nearest one).
+//!    the nearest one). Where the global model is a translation fitted on
+//!    groups of several captures, each capture makes the same choice for
+//!    all the pixels that follow it, judged against the global template
+//!    (`whole_pixel_global_captures`).
 //!
 //! # Sign convention
 //! As in [`crate::stack`]: the scene point seen at `(r, c)` during capture 1
@@ -1029,6 +1032,16 @@ pub fn estimate_motion(
     if let Some(f) = &local_field {
         whole_pixel_captures(&data, &mut displacement, &f.picks, opts.huber_k);
     }
+    if global_significant && ggroup > 1 {
+        whole_pixel_global_captures(
+            &data,
+            &mut displacement,
+            &global,
+            &global_template,
+            local_field.as_ref().map(|f| f.mask.as_slice()),
+            opts.huber_k,
+        );
+    }
     let local_mask = match &local_field {
         Some(f) => Array2::from_shape_vec((rows, cols), f.mask.clone())
             .map_err(|e| Error::InvalidStack(format!("internal shape error: {e}")))?,
@@ -1093,7 +1106,7 @@ fn whole_pixel_captures(
     picks: &[Option<usize>],
     huber_k: f64,
 ) {
-    let (n, rows, cols) = (data.n, data.rows, data.cols);
+    let cols = data.cols;
     let tiles = picks.iter().flatten().max().map_or(0, |&t| t + 1);
     let mut members: Vec<Vec<usize>> = vec![Vec::new(); tiles];
     for (i, p) in picks.iter().enumerate() {
@@ -1101,18 +1114,7 @@ fn whole_pixel_captures(
             members[t].push(i);
         }
     }
-    let read_var = data.group_read_var(1);
     let disp = &*displacement;
-    // the increment of capture index `k` (0-based) at whole pixel `(r, c)`
-    let increment = |k: usize, r: f64, c: f64| -> Option<f64> {
-        // (NaN, off the sensor, fails this too)
-        if !(r >= 0.0 && c >= 0.0 && r < rows as f64 && c < cols as f64) {
-            return None;
-        }
-        let (r, c) = (r as usize, c as usize);
-        let x = f64::from(data.q[k + 1].at(r, c) - data.q[k].at(r, c));
-        x.is_finite().then_some(x)
-    };
     let position = |k: usize, i: usize| -> (f64, f64) {
         let (r, c) = (i / cols, i % cols);
         (
@@ -1120,111 +1122,18 @@ fn whole_pixel_captures(
             c as f64 + f64::from(disp[[k, r, c, 1]]),
         )
     };
-    let settled = |x: f64| (x - x.round()).abs() <= SETTLED_PX;
-    // the second-nearest whole coordinate to `x`
-    let second = |x: f64| {
-        let near = x.round();
-        if x >= near { near + 1.0 } else { near - 1.0 }
-    };
-    // the candidate coordinate of `x`: the second-nearest where `moves` and
-    // `x` is not settled, else the nearest
-    let candidate = |x: f64, moves: bool| {
-        if moves && !settled(x) {
-            second(x)
-        } else {
-            x.round()
-        }
-    };
     // (capture index, pixel, new displacement) per tile
     let moves: Vec<Vec<(usize, usize, [f32; 2])>> = members
         .par_iter()
         .map(|pixels| {
             let mut out = Vec::new();
-            // each point's template: mean increment where it is settled
-            let templates: Vec<Option<(f64, usize)>> = pixels
-                .iter()
-                .map(|&i| {
-                    let (mut sum, mut sum2, mut count) = (0.0, 0.0, 0usize);
-                    for k in 0..n {
-                        let (pr, pc) = position(k, i);
-                        if settled(pr)
-                            && settled(pc)
-                            && let Some(x) = increment(k, pr.round(), pc.round())
-                        {
-                            sum += x;
-                            sum2 += x * x;
-                            count += 1;
-                        }
-                    }
-                    if count < 2 {
-                        return None;
-                    }
-                    // a point whose settled samples are not one photocurrent
-                    // is not on this trajectory (a pixel of another surface
-                    // that chose the tile): it has no say
-                    let mean = sum / count as f64;
-                    let chi2 = (sum2 - sum * mean).max(0.0) / (mean.max(0.0) + read_var);
-                    fit_is_plausible(chi2, count - 1, WHOLE_PIXEL_SIGMA).then_some((mean, count))
-                })
-                .collect();
-            for k in 1..n {
-                // loss of (row moves, col moves) as index `row + 2 col`
-                let mut loss = [0.0f64; 4];
-                let mut judged = 0usize;
-                for (&i, template) in pixels.iter().zip(&templates) {
-                    let Some((template, count)) = *template else {
-                        continue;
-                    };
-                    let (pr, pc) = position(k, i);
-                    if settled(pr) && settled(pc) {
-                        continue;
-                    }
-                    let var = (template.max(0.0) + read_var) * (1.0 + 1.0 / count as f64);
-                    let mut terms = [0.0f64; 4];
-                    let mut all = true;
-                    for (j, term) in terms.iter_mut().enumerate() {
-                        let (r, c) = (candidate(pr, j & 1 == 1), candidate(pc, j & 2 == 2));
-                        match increment(k, r, c) {
-                            Some(x) => {
-                                *term =
-                                    global::huber_loss_z2((x - template).powi(2) / var, huber_k);
-                            }
-                            None => all = false,
-                        }
-                    }
-                    // every candidate judged on the same points
-                    if all {
-                        for (l, t) in loss.iter_mut().zip(terms) {
-                            *l += t;
-                        }
-                        judged += 1;
-                    }
-                }
-                let best = (1..4).fold(0, |b, j| if loss[j] < loss[b] { j } else { b });
-                // the move must be significant and explain most of the
-                // nearest pixel's misfit
-                let points = judged as f64;
-                let decisive = loss[0] - loss[best] > WHOLE_PIXEL_SIGMA * (2.0 * points).sqrt()
-                    && loss[best] - points < 0.5 * (loss[0] - points);
-                if best == 0 || !decisive {
-                    continue;
-                }
+            for (k, best) in second_pixel_captures(data, pixels, &position, huber_k) {
                 // every point of the tile moves (one trajectory), those
                 // without a say included
                 for &i in pixels {
-                    let (r, c) = (i / cols, i % cols);
-                    let (pr, pc) = position(k, i);
-                    if !(pr.is_finite() && pc.is_finite()) {
-                        continue;
+                    if let Some(d) = moved_to_second(&position, k, i, best, cols) {
+                        out.push((k, i, d));
                     }
-                    let mut d = [disp[[k, r, c, 0]], disp[[k, r, c, 1]]];
-                    if best & 1 == 1 && !settled(pr) {
-                        d[0] = (second(pr) - r as f64) as f32;
-                    }
-                    if best & 2 == 2 && !settled(pc) {
-                        d[1] = (second(pc) - c as f64) as f32;
-                    }
-                    out.push((k, i, d));
                 }
             }
             out
@@ -1235,6 +1144,315 @@ fn whole_pixel_captures(
         displacement[[k, r, c, 0]] = d[0];
         displacement[[k, r, c, 1]] = d[1];
     }
+}
+
+/// The global model's counterpart of [`whole_pixel_captures`]: where the
+/// global model is a translation and its groups hold several captures, each
+/// capture's position is interpolated between group centres, so a motion
+/// that steps by whole pixels between captures (the paper's model) is
+/// smoothed over the group and some captures land nearer the wrong pixel
+/// (measured: lena's window at 60,60 moving 3,-2 in whole-pixel steps, groups
+/// of 3, auto + blue 3 dB below the oracle). Per capture, the same choice
+/// between the nearest and second-nearest pixel, judged on a lattice of
+/// [`GLOBAL_WHOLE_PIXEL_JUDGES`] pixels that follow the global model, moves
+/// all of them. Rotation and affine models place the pixels at different
+/// fractions of a pixel and are left alone.
+fn whole_pixel_global_captures(
+    data: &Prepared,
+    displacement: &mut Array4<f32>,
+    global: &[GlobalModel],
+    template: &Plane,
+    local_mask: Option<&[bool]>,
+    huber_k: f64,
+) {
+    let (rows, cols) = (data.rows, data.cols);
+    // (interpolated translations: the linear part is the identity up to
+    // the rounding of the interpolation)
+    let translation = |g: &GlobalModel| {
+        let m = &g.matrix;
+        (m[0][0] - 1.0).abs() < 1e-9
+            && m[0][1].abs() < 1e-9
+            && m[1][0].abs() < 1e-9
+            && (m[1][1] - 1.0).abs() < 1e-9
+    };
+    if !global.iter().all(translation) {
+        return;
+    }
+    let follows_global = |i: usize| local_mask.is_none_or(|m| !m[i]);
+    let stride = (rows * cols / GLOBAL_WHOLE_PIXEL_JUDGES).max(1);
+    let judges: Vec<usize> = (0..rows * cols)
+        .step_by(stride)
+        .filter(|&i| follows_global(i))
+        .collect();
+    let disp = &*displacement;
+    let position = |k: usize, i: usize| -> (f64, f64) {
+        let (r, c) = (i / cols, i % cols);
+        (
+            r as f64 + f64::from(disp[[k, r, c, 0]]),
+            c as f64 + f64::from(disp[[k, r, c, 1]]),
+        )
+    };
+    let choices = second_pixel_captures_against(data, template, &judges, &position, huber_k);
+    let moves: Vec<(usize, usize, [f32; 2])> = choices
+        .par_iter()
+        .flat_map_iter(|&(k, best)| {
+            let position = &position;
+            (0..rows * cols).filter_map(move |i| {
+                follows_global(i)
+                    .then(|| moved_to_second(position, k, i, best, cols))
+                    .flatten()
+                    .map(|d| (k, i, d))
+            })
+        })
+        .collect();
+    for (k, i, d) in moves {
+        let (r, c) = (i / cols, i % cols);
+        displacement[[k, r, c, 0]] = d[0];
+        displacement[[k, r, c, 1]] = d[1];
+    }
+}
+
+/// Pixels (about) that judge [`whole_pixel_global_captures`]'s choice per
+/// capture: a lattice over the image, as a tile's points judge a local
+/// trajectory's.
+const GLOBAL_WHOLE_PIXEL_JUDGES: usize = 4096;
+
+/// [`second_pixel_captures`] with every point's template taken from
+/// `template` (mean charge per capture in capture-1 coordinates, so point
+/// `i`'s value is at pixel `i`) instead of from its own settled captures:
+/// with a global path interpolated between group centres a capture can be
+/// settled at the wrong pixel.
+fn second_pixel_captures_against(
+    data: &Prepared,
+    template: &Plane,
+    pixels: &[usize],
+    position: &impl Fn(usize, usize) -> (f64, f64),
+    huber_k: f64,
+) -> Vec<(usize, usize)> {
+    let (n, rows, cols) = (data.n, data.rows, data.cols);
+    let read_var = data.group_read_var(1);
+    let increment = |k: usize, r: f64, c: f64| -> Option<f64> {
+        if !(r >= 0.0 && c >= 0.0 && r < rows as f64 && c < cols as f64) {
+            return None;
+        }
+        let (r, c) = (r as usize, c as usize);
+        let x = f64::from(data.q[k + 1].at(r, c) - data.q[k].at(r, c));
+        x.is_finite().then_some(x)
+    };
+    let candidate = |x: f64, moves: bool| {
+        if moves && !settled(x) {
+            second_whole(x)
+        } else {
+            x.round()
+        }
+    };
+    // The template's own misfit: the loss per point at the nearest pixel of
+    // the captures whose position is settled on both axes (1 where none is).
+    let (mut settled_loss, mut settled_points) = (0.0, 0usize);
+    for k in 1..n {
+        for &i in pixels {
+            let t = f64::from(template.data[i]);
+            let (pr, pc) = position(k, i);
+            if !(t.is_finite() && settled(pr) && settled(pc)) {
+                continue;
+            }
+            if let Some(x) = increment(k, pr.round(), pc.round()) {
+                let var = t.max(0.0) + read_var;
+                settled_loss += global::huber_loss_z2((x - t).powi(2) / var, huber_k);
+                settled_points += 1;
+            }
+        }
+    }
+    let per_point = if settled_points > 0 {
+        settled_loss / settled_points as f64
+    } else {
+        1.0
+    };
+    let mut out = Vec::new();
+    for k in 1..n {
+        let mut loss = [0.0f64; 4];
+        let mut judged = 0usize;
+        for &i in pixels {
+            let t = f64::from(template.data[i]);
+            if !t.is_finite() {
+                continue;
+            }
+            let (pr, pc) = position(k, i);
+            if settled(pr) && settled(pc) {
+                continue;
+            }
+            let var = t.max(0.0) + read_var;
+            let mut terms = [0.0f64; 4];
+            let mut all = true;
+            for (j, term) in terms.iter_mut().enumerate() {
+                let (r, c) = (candidate(pr, j & 1 == 1), candidate(pc, j & 2 == 2));
+                match increment(k, r, c) {
+                    Some(x) => *term = global::huber_loss_z2((x - t).powi(2) / var, huber_k),
+                    None => all = false,
+                }
+            }
+            if all {
+                for (l, t) in loss.iter_mut().zip(terms) {
+                    *l += t;
+                }
+                judged += 1;
+            }
+        }
+        let best = (1..4).fold(0, |b, j| if loss[j] < loss[b] { j } else { b });
+        // The move must be significant and leave at most half of the
+        // nearest pixel's misfit, as a tile's must, the misfit counted above
+        // what the template leaves at settled captures (it is resampled from
+        // group means, and its blur leaves the right pixel's loss above the
+        // number of points: 1.6 per point on a sharp texture).
+        let points = judged as f64;
+        let floor = per_point * points;
+        let decisive = loss[0] - loss[best] > WHOLE_PIXEL_SIGMA * (2.0 * points).sqrt()
+            && loss[best] - floor < 0.5 * (loss[0] - floor);
+        if best != 0 && decisive {
+            out.push((k, best));
+        }
+    }
+    out
+}
+
+/// The second-nearest whole coordinate to `x`.
+fn second_whole(x: f64) -> f64 {
+    let near = x.round();
+    if x >= near { near + 1.0 } else { near - 1.0 }
+}
+
+/// Whether coordinate `x` is within [`SETTLED_PX`] of a whole pixel.
+fn settled(x: f64) -> bool {
+    (x - x.round()).abs() <= SETTLED_PX
+}
+
+/// The displacement of point `i` at capture index `k` moved to the
+/// second-nearest pixel on the unsettled axes that choice `best` moves
+/// (`row + 2 col`), or `None` where the point is off the sensor.
+fn moved_to_second(
+    position: &impl Fn(usize, usize) -> (f64, f64),
+    k: usize,
+    i: usize,
+    best: usize,
+    cols: usize,
+) -> Option<[f32; 2]> {
+    let (r, c) = (i / cols, i % cols);
+    let (pr, pc) = position(k, i);
+    if !(pr.is_finite() && pc.is_finite()) {
+        return None;
+    }
+    let mut d = [(pr - r as f64) as f32, (pc - c as f64) as f32];
+    if best & 1 == 1 && !settled(pr) {
+        d[0] = (second_whole(pr) - r as f64) as f32;
+    }
+    if best & 2 == 2 && !settled(pc) {
+        d[1] = (second_whole(pc) - c as f64) as f32;
+    }
+    Some(d)
+}
+
+/// The captures (index, choice) at which the points `pixels`, at
+/// `position(k, i)`, sit at the second-nearest whole pixel instead of the
+/// nearest on their unsettled axes (choice `row + 2 col`: 1 row, 2 column, 3
+/// both), by their own increments (see [`whole_pixel_captures`]).
+fn second_pixel_captures(
+    data: &Prepared,
+    pixels: &[usize],
+    position: &impl Fn(usize, usize) -> (f64, f64),
+    huber_k: f64,
+) -> Vec<(usize, usize)> {
+    let (n, rows, cols) = (data.n, data.rows, data.cols);
+    let read_var = data.group_read_var(1);
+    // the increment of capture index `k` (0-based) at whole pixel `(r, c)`
+    let increment = |k: usize, r: f64, c: f64| -> Option<f64> {
+        // (NaN, off the sensor, fails this too)
+        if !(r >= 0.0 && c >= 0.0 && r < rows as f64 && c < cols as f64) {
+            return None;
+        }
+        let (r, c) = (r as usize, c as usize);
+        let x = f64::from(data.q[k + 1].at(r, c) - data.q[k].at(r, c));
+        x.is_finite().then_some(x)
+    };
+    // the candidate coordinate of `x`: the second-nearest where `moves` and
+    // `x` is not settled, else the nearest
+    let candidate = |x: f64, moves: bool| {
+        if moves && !settled(x) {
+            second_whole(x)
+        } else {
+            x.round()
+        }
+    };
+    // each point's template: mean increment where it is settled
+    let templates: Vec<Option<(f64, usize)>> = pixels
+        .iter()
+        .map(|&i| {
+            let (mut sum, mut sum2, mut count) = (0.0, 0.0, 0usize);
+            for k in 0..n {
+                let (pr, pc) = position(k, i);
+                if settled(pr)
+                    && settled(pc)
+                    && let Some(x) = increment(k, pr.round(), pc.round())
+                {
+                    sum += x;
+                    sum2 += x * x;
+                    count += 1;
+                }
+            }
+            if count < 2 {
+                return None;
+            }
+            // a point whose settled samples are not one photocurrent is not
+            // on this trajectory (a pixel of another surface that chose the
+            // tile): it has no say
+            let mean = sum / count as f64;
+            let chi2 = (sum2 - sum * mean).max(0.0) / (mean.max(0.0) + read_var);
+            fit_is_plausible(chi2, count - 1, WHOLE_PIXEL_SIGMA).then_some((mean, count))
+        })
+        .collect();
+    let mut out = Vec::new();
+    for k in 1..n {
+        // loss of (row moves, col moves) as index `row + 2 col`
+        let mut loss = [0.0f64; 4];
+        let mut judged = 0usize;
+        for (&i, template) in pixels.iter().zip(&templates) {
+            let Some((template, count)) = *template else {
+                continue;
+            };
+            let (pr, pc) = position(k, i);
+            if settled(pr) && settled(pc) {
+                continue;
+            }
+            let var = (template.max(0.0) + read_var) * (1.0 + 1.0 / count as f64);
+            let mut terms = [0.0f64; 4];
+            let mut all = true;
+            for (j, term) in terms.iter_mut().enumerate() {
+                let (r, c) = (candidate(pr, j & 1 == 1), candidate(pc, j & 2 == 2));
+                match increment(k, r, c) {
+                    Some(x) => {
+                        *term = global::huber_loss_z2((x - template).powi(2) / var, huber_k);
+                    }
+                    None => all = false,
+                }
+            }
+            // every candidate judged on the same points
+            if all {
+                for (l, t) in loss.iter_mut().zip(terms) {
+                    *l += t;
+                }
+                judged += 1;
+            }
+        }
+        let best = (1..4).fold(0, |b, j| if loss[j] < loss[b] { j } else { b });
+        // the move must be significant and explain most of the nearest
+        // pixel's misfit
+        let points = judged as f64;
+        let decisive = loss[0] - loss[best] > WHOLE_PIXEL_SIGMA * (2.0 * points).sqrt()
+            && loss[best] - points < 0.5 * (loss[0] - points);
+        if best != 0 && decisive {
+            out.push((k, best));
+        }
+    }
+    out
 }
 
 /// The largest raster stride of the pixels a global registration uses

@@ -587,6 +587,47 @@ fn whole_pixel_object_steps_are_read_at_their_pixels() {
     );
 }
 
+/// The global model's per-capture whole pixels: a scene stepping by whole
+/// pixels (`round(k * rate)`: 0.3 px down and 0.45 px left per capture),
+/// fitted in groups of four captures, has each capture's position
+/// interpolated between group centres, off its step by up to half a pixel.
+/// The per-capture choice against the global template must put (nearly)
+/// every capture at its truth pixel. Measured (seed 21): 16 of 16 captures
+/// with the choice, 13 without it.
+#[test]
+fn whole_pixel_global_steps_are_read_at_their_pixels() {
+    let scene = sharp_texture(SIZE + 2 * MARGIN, SIZE + 2 * MARGIN, 6);
+    let steps: Vec<[f64; 2]> = (0..N)
+        .map(|k| [(0.3 * k as f64).round(), (-0.45 * k as f64).round()])
+        .collect();
+    let syn = synthesize(
+        &scene,
+        SIZE,
+        SIZE,
+        N,
+        &Motion::Global(translations(&steps)),
+        21,
+    );
+    let opts = AutoMotionOptions {
+        model: GlobalModelKind::Translation,
+        global_group: Some(4),
+        local: false,
+        ..AutoMotionOptions::default()
+    };
+    let (est, _, _) = run("whole-pixel global steps, groups of 4", &syn, &opts);
+    let (r, c) = (SIZE / 2, SIZE / 2);
+    let on_pixel = (0..N)
+        .filter(|&k| {
+            (0..2).all(|a| est.displacement[[k, r, c, a]].round() == syn.truth[[k, r, c, a]])
+        })
+        .count();
+    eprintln!(
+        "captures at their truth pixel: {on_pixel} of {N} (significant {}, group {})",
+        est.global_significant, est.global_group
+    );
+    assert_eq!(on_pixel, N);
+}
+
 #[test]
 fn bad_options_are_typed_errors() {
     let scene = Plane::filled(8 + 2 * MARGIN, 8 + 2 * MARGIN, 100.0);
