@@ -1127,7 +1127,9 @@ fn whole_pixel_captures(
         .par_iter()
         .map(|pixels| {
             let mut out = Vec::new();
-            for (k, best) in second_pixel_captures(data, pixels, &position, huber_k) {
+            for (k, best) in
+                second_pixel_captures(data, pixels, &position, PixelReference::OwnSettled, huber_k)
+            {
                 // every point of the tile moves (one trajectory), those
                 // without a say included
                 for &i in pixels {
@@ -1192,7 +1194,13 @@ fn whole_pixel_global_captures(
             c as f64 + f64::from(disp[[k, r, c, 1]]),
         )
     };
-    let choices = second_pixel_captures_against(data, template, &judges, &position, huber_k);
+    let choices = second_pixel_captures(
+        data,
+        &judges,
+        &position,
+        PixelReference::Template(template),
+        huber_k,
+    );
     let moves: Vec<(usize, usize, [f32; 2])> = choices
         .par_iter()
         .flat_map_iter(|&(k, best)| {
@@ -1216,104 +1224,6 @@ fn whole_pixel_global_captures(
 /// capture: a lattice over the image, as a tile's points judge a local
 /// trajectory's.
 const GLOBAL_WHOLE_PIXEL_JUDGES: usize = 4096;
-
-/// [`second_pixel_captures`] with every point's template taken from
-/// `template` (mean charge per capture in capture-1 coordinates, so point
-/// `i`'s value is at pixel `i`) instead of from its own settled captures:
-/// with a global path interpolated between group centres a capture can be
-/// settled at the wrong pixel.
-fn second_pixel_captures_against(
-    data: &Prepared,
-    template: &Plane,
-    pixels: &[usize],
-    position: &impl Fn(usize, usize) -> (f64, f64),
-    huber_k: f64,
-) -> Vec<(usize, usize)> {
-    let (n, rows, cols) = (data.n, data.rows, data.cols);
-    let read_var = data.group_read_var(1);
-    let increment = |k: usize, r: f64, c: f64| -> Option<f64> {
-        if !(r >= 0.0 && c >= 0.0 && r < rows as f64 && c < cols as f64) {
-            return None;
-        }
-        let (r, c) = (r as usize, c as usize);
-        let x = f64::from(data.q[k + 1].at(r, c) - data.q[k].at(r, c));
-        x.is_finite().then_some(x)
-    };
-    let candidate = |x: f64, moves: bool| {
-        if moves && !settled(x) {
-            second_whole(x)
-        } else {
-            x.round()
-        }
-    };
-    // The template's own misfit: the loss per point at the nearest pixel of
-    // the captures whose position is settled on both axes (1 where none is).
-    let (mut settled_loss, mut settled_points) = (0.0, 0usize);
-    for k in 1..n {
-        for &i in pixels {
-            let t = f64::from(template.data[i]);
-            let (pr, pc) = position(k, i);
-            if !(t.is_finite() && settled(pr) && settled(pc)) {
-                continue;
-            }
-            if let Some(x) = increment(k, pr.round(), pc.round()) {
-                let var = t.max(0.0) + read_var;
-                settled_loss += global::huber_loss_z2((x - t).powi(2) / var, huber_k);
-                settled_points += 1;
-            }
-        }
-    }
-    let per_point = if settled_points > 0 {
-        settled_loss / settled_points as f64
-    } else {
-        1.0
-    };
-    let mut out = Vec::new();
-    for k in 1..n {
-        let mut loss = [0.0f64; 4];
-        let mut judged = 0usize;
-        for &i in pixels {
-            let t = f64::from(template.data[i]);
-            if !t.is_finite() {
-                continue;
-            }
-            let (pr, pc) = position(k, i);
-            if settled(pr) && settled(pc) {
-                continue;
-            }
-            let var = t.max(0.0) + read_var;
-            let mut terms = [0.0f64; 4];
-            let mut all = true;
-            for (j, term) in terms.iter_mut().enumerate() {
-                let (r, c) = (candidate(pr, j & 1 == 1), candidate(pc, j & 2 == 2));
-                match increment(k, r, c) {
-                    Some(x) => *term = global::huber_loss_z2((x - t).powi(2) / var, huber_k),
-                    None => all = false,
-                }
-            }
-            if all {
-                for (l, t) in loss.iter_mut().zip(terms) {
-                    *l += t;
-                }
-                judged += 1;
-            }
-        }
-        let best = (1..4).fold(0, |b, j| if loss[j] < loss[b] { j } else { b });
-        // The move must be significant and leave at most half of the
-        // nearest pixel's misfit, as a tile's must, the misfit counted above
-        // what the template leaves at settled captures (it is resampled from
-        // group means, and its blur leaves the right pixel's loss above the
-        // number of points: 1.6 per point on a sharp texture).
-        let points = judged as f64;
-        let floor = per_point * points;
-        let decisive = loss[0] - loss[best] > WHOLE_PIXEL_SIGMA * (2.0 * points).sqrt()
-            && loss[best] - floor < 0.5 * (loss[0] - floor);
-        if best != 0 && decisive {
-            out.push((k, best));
-        }
-    }
-    out
-}
 
 /// The second-nearest whole coordinate to `x`.
 fn second_whole(x: f64) -> f64 {
@@ -1351,14 +1261,28 @@ fn moved_to_second(
     Some(d)
 }
 
+/// What [`second_pixel_captures`] compares a point's increments with.
+#[derive(Clone, Copy)]
+enum PixelReference<'a> {
+    /// The point's own mean increment over the captures where its position
+    /// is settled (a local trajectory, fitted close to its steps).
+    OwnSettled,
+    /// A template in capture-1 coordinates (point `i`'s value at pixel
+    /// `i`): with a global path interpolated between group centres a
+    /// capture can be settled at the wrong pixel.
+    Template(&'a Plane),
+}
+
 /// The captures (index, choice) at which the points `pixels`, at
 /// `position(k, i)`, sit at the second-nearest whole pixel instead of the
 /// nearest on their unsettled axes (choice `row + 2 col`: 1 row, 2 column, 3
-/// both), by their own increments (see [`whole_pixel_captures`]).
+/// both), by their own increments against `reference` (see
+/// [`whole_pixel_captures`]).
 fn second_pixel_captures(
     data: &Prepared,
     pixels: &[usize],
     position: &impl Fn(usize, usize) -> (f64, f64),
+    reference: PixelReference<'_>,
     huber_k: f64,
 ) -> Vec<(usize, usize)> {
     let (n, rows, cols) = (data.n, data.rows, data.cols);
@@ -1382,55 +1306,85 @@ fn second_pixel_captures(
             x.round()
         }
     };
-    // each point's template: mean increment where it is settled
-    let templates: Vec<Option<(f64, usize)>> = pixels
+    // each point's reference value and the variance of its residual
+    let references: Vec<Option<(f64, f64)>> = pixels
         .iter()
-        .map(|&i| {
-            let (mut sum, mut sum2, mut count) = (0.0, 0.0, 0usize);
-            for k in 0..n {
-                let (pr, pc) = position(k, i);
-                if settled(pr)
-                    && settled(pc)
-                    && let Some(x) = increment(k, pr.round(), pc.round())
-                {
-                    sum += x;
-                    sum2 += x * x;
-                    count += 1;
+        .map(|&i| match reference {
+            PixelReference::Template(t) => {
+                let t = f64::from(t.data[i]);
+                t.is_finite().then(|| (t, t.max(0.0) + read_var))
+            }
+            PixelReference::OwnSettled => {
+                let (mut sum, mut sum2, mut count) = (0.0, 0.0, 0usize);
+                for k in 0..n {
+                    let (pr, pc) = position(k, i);
+                    if settled(pr)
+                        && settled(pc)
+                        && let Some(x) = increment(k, pr.round(), pc.round())
+                    {
+                        sum += x;
+                        sum2 += x * x;
+                        count += 1;
+                    }
                 }
+                if count < 2 {
+                    return None;
+                }
+                // a point whose settled samples are not one photocurrent is
+                // not on this trajectory (a pixel of another surface that
+                // chose the tile): it has no say
+                let mean = sum / count as f64;
+                let chi2 = (sum2 - sum * mean).max(0.0) / (mean.max(0.0) + read_var);
+                fit_is_plausible(chi2, count - 1, WHOLE_PIXEL_SIGMA).then(|| {
+                    let var = (mean.max(0.0) + read_var) * (1.0 + 1.0 / count as f64);
+                    (mean, var)
+                })
             }
-            if count < 2 {
-                return None;
-            }
-            // a point whose settled samples are not one photocurrent is not
-            // on this trajectory (a pixel of another surface that chose the
-            // tile): it has no say
-            let mean = sum / count as f64;
-            let chi2 = (sum2 - sum * mean).max(0.0) / (mean.max(0.0) + read_var);
-            fit_is_plausible(chi2, count - 1, WHOLE_PIXEL_SIGMA).then_some((mean, count))
         })
         .collect();
+    // The loss per point the reference leaves at the right pixel: 1 for a
+    // point's own mean; a template resampled from group means leaves more
+    // (its blur: 1.6 per point on a sharp texture), measured at the nearest
+    // pixel of the captures settled on both axes.
+    let per_point = match reference {
+        PixelReference::OwnSettled => 1.0,
+        PixelReference::Template(_) => {
+            let (mut sum, mut count) = (0.0, 0usize);
+            for k in 1..n {
+                for (&i, r) in pixels.iter().zip(&references) {
+                    let (pr, pc) = position(k, i);
+                    if let Some((t, var)) = *r
+                        && settled(pr)
+                        && settled(pc)
+                        && let Some(x) = increment(k, pr.round(), pc.round())
+                    {
+                        sum += global::huber_loss_z2((x - t).powi(2) / var, huber_k);
+                        count += 1;
+                    }
+                }
+            }
+            if count > 0 { sum / count as f64 } else { 1.0 }
+        }
+    };
     let mut out = Vec::new();
     for k in 1..n {
         // loss of (row moves, col moves) as index `row + 2 col`
         let mut loss = [0.0f64; 4];
         let mut judged = 0usize;
-        for (&i, template) in pixels.iter().zip(&templates) {
-            let Some((template, count)) = *template else {
+        for (&i, r) in pixels.iter().zip(&references) {
+            let Some((t, var)) = *r else {
                 continue;
             };
             let (pr, pc) = position(k, i);
             if settled(pr) && settled(pc) {
                 continue;
             }
-            let var = (template.max(0.0) + read_var) * (1.0 + 1.0 / count as f64);
             let mut terms = [0.0f64; 4];
             let mut all = true;
             for (j, term) in terms.iter_mut().enumerate() {
                 let (r, c) = (candidate(pr, j & 1 == 1), candidate(pc, j & 2 == 2));
                 match increment(k, r, c) {
-                    Some(x) => {
-                        *term = global::huber_loss_z2((x - template).powi(2) / var, huber_k);
-                    }
+                    Some(x) => *term = global::huber_loss_z2((x - t).powi(2) / var, huber_k),
                     None => all = false,
                 }
             }
@@ -1444,10 +1398,11 @@ fn second_pixel_captures(
         }
         let best = (1..4).fold(0, |b, j| if loss[j] < loss[b] { j } else { b });
         // the move must be significant and explain most of the nearest
-        // pixel's misfit
+        // pixel's misfit above what the reference leaves
         let points = judged as f64;
+        let floor = per_point * points;
         let decisive = loss[0] - loss[best] > WHOLE_PIXEL_SIGMA * (2.0 * points).sqrt()
-            && loss[best] - points < 0.5 * (loss[0] - points);
+            && loss[best] - floor < 0.5 * (loss[0] - floor);
         if best != 0 && decisive {
             out.push((k, best));
         }
