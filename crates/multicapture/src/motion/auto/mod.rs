@@ -1155,10 +1155,11 @@ fn whole_pixel_captures(
 /// smoothed over the group and some captures land nearer the wrong pixel
 /// (measured: lena's window at 60,60 moving 3,-2 in whole-pixel steps, groups
 /// of 3, auto + blue 3 dB below the oracle). Per capture, the same choice
-/// between the nearest and second-nearest pixel, judged on a lattice of
-/// [`GLOBAL_WHOLE_PIXEL_JUDGES`] pixels that follow the global model, moves
-/// all of them. Rotation and affine models place the pixels at different
-/// fractions of a pixel and are left alone.
+/// between the nearest and second-nearest pixel, judged against the global
+/// fit's template `template` on a lattice of [`GLOBAL_WHOLE_PIXEL_JUDGES`]
+/// pixels that follow the global model, moves all of them. Rotation and
+/// affine models place the pixels at different fractions of a pixel and are
+/// left alone.
 fn whole_pixel_global_captures(
     data: &Prepared,
     displacement: &mut Array4<f32>,
