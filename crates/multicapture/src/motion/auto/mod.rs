@@ -1202,23 +1202,33 @@ fn whole_pixel_global_captures(
         PixelReference::Template(template),
         huber_k,
     );
-    let moves: Vec<(usize, usize, [f32; 2])> = choices
-        .par_iter()
-        .flat_map_iter(|&(k, best)| {
-            let position = &position;
-            (0..rows * cols).filter_map(move |i| {
-                follows_global(i)
-                    .then(|| moved_to_second(position, k, i, best, cols))
-                    .flatten()
-                    .map(|d| (k, i, d))
-            })
-        })
-        .collect();
-    for (k, i, d) in moves {
-        let (r, c) = (i / cols, i % cols);
-        displacement[[k, r, c, 0]] = d[0];
-        displacement[[k, r, c, 1]] = d[1];
+    let mut choice_of = vec![None; data.n];
+    for (k, best) in choices {
+        choice_of[k] = Some(best);
     }
+    // each chosen capture's plane in place, captures in parallel
+    displacement
+        .outer_iter_mut()
+        .into_par_iter()
+        .zip(choice_of)
+        .for_each(|(mut plane, choice)| {
+            let Some(best) = choice else {
+                return;
+            };
+            for i in (0..rows * cols).filter(|&i| follows_global(i)) {
+                let (r, c) = (i / cols, i % cols);
+                let at = |_: usize, _: usize| {
+                    (
+                        r as f64 + f64::from(plane[[r, c, 0]]),
+                        c as f64 + f64::from(plane[[r, c, 1]]),
+                    )
+                };
+                if let Some(d) = moved_to_second(&at, 0, i, best, cols) {
+                    plane[[r, c, 0]] = d[0];
+                    plane[[r, c, 1]] = d[1];
+                }
+            }
+        });
 }
 
 /// Pixels (about) that judge [`whole_pixel_global_captures`]'s choice per
