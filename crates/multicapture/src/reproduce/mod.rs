@@ -361,11 +361,7 @@ pub fn run_row(
         }
         None => m.paper_std,
     };
-    let electrons_per_level = meta
-        .truth
-        .as_ref()
-        .map(|t| t.electrons_per_level_per_capture)
-        .ok_or_else(|| Error::param("truth", "the stack has no truth section"))?;
+    let electrons_per_level = electrons_per_level(stack)?;
     let levels = metrics::to_scene_levels(image, meta.gain_e_per_dv, electrons_per_level, n);
     Ok(RowResult {
         output,
@@ -373,6 +369,17 @@ pub fn run_row(
         table_paper_std,
         levels,
     })
+}
+
+/// The simulated stack's electrons per scene level per capture (from its
+/// sidecar's truth section).
+fn electrons_per_level(stack: &CaptureStack) -> Result<f64> {
+    stack
+        .meta()
+        .truth
+        .as_ref()
+        .map(|t| t.electrons_per_level_per_capture)
+        .ok_or_else(|| Error::param("truth", "the stack has no truth section"))
 }
 
 /// Figure material of one image, from seed 1.
@@ -431,13 +438,8 @@ type SeedRun = (Vec<ImageMetrics>, f64, Option<Figures>);
 /// one can only beat it by a bias that correlates negatively with the truth
 /// (the paper estimator's clamping at 0, say).
 pub fn noise_free_paper_std(stack: &CaptureStack, truth: ArrayView2<f32>) -> Result<f64> {
-    let meta = stack.meta();
-    let electrons_per_level = meta
-        .truth
-        .as_ref()
-        .map(|t| t.electrons_per_level_per_capture)
-        .ok_or_else(|| Error::param("truth", "the stack has no truth section"))?;
-    let dv_per_level = electrons_per_level * stack.captures() as f64 / meta.gain_e_per_dv;
+    let dv_per_level =
+        electrons_per_level(stack)? * stack.captures() as f64 / stack.meta().gain_e_per_dv;
     let ideal = truth.mapv(|v| (f64::from(v) * dv_per_level) as f32);
     metrics::paper_std(ideal.view(), truth)
 }

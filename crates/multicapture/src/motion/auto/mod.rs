@@ -682,22 +682,17 @@ pub fn estimate_motion(
                     let loss = |f: &[global::Registration]| {
                         let w: Vec<GlobalModel> = f.iter().map(|r| r.warp).collect();
                         let t = compensated_mean(&images, &groups, |j| w[j], rows, cols);
-                        (0..groups.len())
-                            .into_par_iter()
-                            .map(|j| {
-                                group_loss(
-                                    &t,
-                                    moving_noise,
-                                    &images[j][0],
-                                    noise[j],
-                                    &w[j],
-                                    opts.huber_k,
-                                    stride,
-                                )
-                            })
-                            .collect::<Vec<f64>>()
-                            .iter()
-                            .sum::<f64>()
+                        sum_over_groups(groups.len(), |j| {
+                            group_loss(
+                                &t,
+                                moving_noise,
+                                &images[j][0],
+                                noise[j],
+                                &w[j],
+                                opts.huber_k,
+                                stride,
+                            )
+                        })
                     };
                     // Both are fits of `m` parameters per group to noisy data;
                     // the tracked start must win by more than chance would give
@@ -868,23 +863,17 @@ pub fn estimate_motion(
         // come out 0.2% above the static loss) is no motion.
         if let Some(fit) = &chosen {
             let stride = fit.stride.max(rows * cols / GROSS_MISFIT_SAMPLES).max(1);
-            let static_loss: f64 = (0..fit.groups.len())
-                .into_par_iter()
-                .map(|j| {
-                    group_loss(
-                        &mean_all,
-                        moving_noise,
-                        &fit.means[j],
-                        data.group_noise(&fit.groups[j]),
-                        &GlobalModel::identity(),
-                        opts.huber_k,
-                        stride,
-                    )
-                })
-                // summed in group order: the same bits on any thread count
-                .collect::<Vec<f64>>()
-                .iter()
-                .sum();
+            let static_loss = sum_over_groups(fit.groups.len(), |j| {
+                group_loss(
+                    &mean_all,
+                    moving_noise,
+                    &fit.means[j],
+                    data.group_noise(&fit.groups[j]),
+                    &GlobalModel::identity(),
+                    opts.huber_k,
+                    stride,
+                )
+            });
             let fit_l = fit_loss_on(&data, fit, moving_noise, opts.huber_k, stride);
             if fit_l > static_loss + opts.significance_sigma * (2.0 * static_loss).sqrt() {
                 chosen = None;
@@ -1115,13 +1104,7 @@ fn whole_pixel_captures(
         }
     }
     let disp = &*displacement;
-    let position = |k: usize, i: usize| -> (f64, f64) {
-        let (r, c) = (i / cols, i % cols);
-        (
-            r as f64 + f64::from(disp[[k, r, c, 0]]),
-            c as f64 + f64::from(disp[[k, r, c, 1]]),
-        )
-    };
+    let position = |k: usize, i: usize| point_position(disp, k, i);
     // (capture index, pixel, new displacement) per tile
     let moves: Vec<Vec<(usize, usize, [f32; 2])>> = members
         .par_iter()
@@ -1133,7 +1116,7 @@ fn whole_pixel_captures(
                 // every point of the tile moves (one trajectory), those
                 // without a say included
                 for &i in pixels {
-                    if let Some(d) = moved_to_second(&position, k, i, best, cols) {
+                    if let Some(d) = moved_to_second(position(k, i), i, best, cols) {
                         out.push((k, i, d));
                     }
                 }
@@ -1188,13 +1171,7 @@ fn whole_pixel_global_captures(
         .filter(|&i| follows_global(i))
         .collect();
     let disp = &*displacement;
-    let position = |k: usize, i: usize| -> (f64, f64) {
-        let (r, c) = (i / cols, i % cols);
-        (
-            r as f64 + f64::from(disp[[k, r, c, 0]]),
-            c as f64 + f64::from(disp[[k, r, c, 1]]),
-        )
-    };
+    let position = |k: usize, i: usize| point_position(disp, k, i);
     let choices = second_pixel_captures(
         data,
         &judges,
@@ -1217,13 +1194,11 @@ fn whole_pixel_global_captures(
             };
             for i in (0..rows * cols).filter(|&i| follows_global(i)) {
                 let (r, c) = (i / cols, i % cols);
-                let at = |_: usize, _: usize| {
-                    (
-                        r as f64 + f64::from(plane[[r, c, 0]]),
-                        c as f64 + f64::from(plane[[r, c, 1]]),
-                    )
-                };
-                if let Some(d) = moved_to_second(&at, 0, i, best, cols) {
+                let at = (
+                    r as f64 + f64::from(plane[[r, c, 0]]),
+                    c as f64 + f64::from(plane[[r, c, 1]]),
+                );
+                if let Some(d) = moved_to_second(at, i, best, cols) {
                     plane[[r, c, 0]] = d[0];
                     plane[[r, c, 1]] = d[1];
                 }
@@ -1247,18 +1222,21 @@ fn settled(x: f64) -> bool {
     (x - x.round()).abs() <= SETTLED_PX
 }
 
-/// The displacement of point `i` at capture index `k` moved to the
-/// second-nearest pixel on the unsettled axes that choice `best` moves
-/// (`row + 2 col`), or `None` where the point is off the sensor.
-fn moved_to_second(
-    position: &impl Fn(usize, usize) -> (f64, f64),
-    k: usize,
-    i: usize,
-    best: usize,
-    cols: usize,
-) -> Option<[f32; 2]> {
+/// Where point `i` (flat index) is at capture index `k` by `displacement`.
+fn point_position(displacement: &Array4<f32>, k: usize, i: usize) -> (f64, f64) {
+    let cols = displacement.dim().2;
     let (r, c) = (i / cols, i % cols);
-    let (pr, pc) = position(k, i);
+    (
+        r as f64 + f64::from(displacement[[k, r, c, 0]]),
+        c as f64 + f64::from(displacement[[k, r, c, 1]]),
+    )
+}
+
+/// The displacement of point `i` (flat index), now at position `(pr, pc)`,
+/// moved to the second-nearest pixel on the unsettled axes that choice
+/// `best` moves (`row + 2 col`), or `None` where the point is off the sensor.
+fn moved_to_second((pr, pc): (f64, f64), i: usize, best: usize, cols: usize) -> Option<[f32; 2]> {
+    let (r, c) = (i / cols, i % cols);
     if !(pr.is_finite() && pc.is_finite()) {
         return None;
     }
@@ -1860,21 +1838,25 @@ fn fit_loss_on(
     huber_k: f64,
     stride: usize,
 ) -> f64 {
-    (0..fit.groups.len())
+    sum_over_groups(fit.groups.len(), |j| {
+        group_loss(
+            &fit.template,
+            tnoise,
+            &fit.means[j],
+            data.group_noise(&fit.groups[j]),
+            &fit.warps[j],
+            huber_k,
+            stride,
+        )
+    })
+}
+
+/// `loss(j)` summed over groups `0..groups`, computed in parallel and added
+/// in group order: the same bits on any thread count.
+fn sum_over_groups(groups: usize, loss: impl Fn(usize) -> f64 + Sync) -> f64 {
+    (0..groups)
         .into_par_iter()
-        .map(|j| {
-            let noise = data.group_noise(&fit.groups[j]);
-            group_loss(
-                &fit.template,
-                tnoise,
-                &fit.means[j],
-                noise,
-                &fit.warps[j],
-                huber_k,
-                stride,
-            )
-        })
-        // summed in group order: the same bits on any thread count
+        .map(&loss)
         .collect::<Vec<f64>>()
         .iter()
         .sum()
