@@ -72,22 +72,10 @@ fn fail(line: &str) -> ! {
     std::process::exit(1);
 }
 
-/// The error and its causes on one line, joined with ": ". A cause whose text
-/// the line already ends with (a library error that shows its source, e.g.
-/// "FILE: No such file" over "No such file") is not repeated.
+/// The error and its causes on one line (the library's rule, which the
+/// Python package shares).
 fn error_line(err: &anyhow::Error) -> String {
-    let mut line = String::new();
-    for cause in err.chain() {
-        let msg = cause.to_string();
-        if line.ends_with(&msg) {
-            continue;
-        }
-        if !line.is_empty() {
-            line.push_str(": ");
-        }
-        line.push_str(&msg);
-    }
-    one_line(&line)
+    multicapture::error::message_line(err.as_ref())
 }
 
 /// A command-line parse error (unknown flag, bad number, missing argument) on

@@ -12,7 +12,7 @@ use rand_distr::{Distribution, Normal, Poisson};
 
 /// A non-destructive stack: a ramp of 0 to 2000 e-/capture across columns,
 /// Poisson shot noise and 60 e- Gaussian read noise.
-fn stack(rows: usize, cols: usize, n: usize) -> CaptureStack {
+fn stack(rows: usize, cols: usize, n: usize) -> CaptureStack<'static> {
     let mut rng = StdRng::seed_from_u64(1);
     let read = Normal::new(0.0, 60.0).unwrap();
     let mut data = Array3::<f32>::zeros((n + 1, rows, cols));

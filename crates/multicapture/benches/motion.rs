@@ -27,7 +27,7 @@ use multicapture::{CaptureStack, NoProgress, ReadMode, StackMeta};
 
 /// A `size x size x n` stack whose scene moves `shift_px` pixels down and
 /// right over the exposure.
-fn stack(size: usize, n: usize, shift_px: f64) -> CaptureStack {
+fn stack(size: usize, n: usize, shift_px: f64) -> CaptureStack<'static> {
     let scene = |r: f64, c: f64| -> f64 {
         let v = (r * 0.31).sin() * (c * 0.23).cos()
             + (r * 0.11 + c * 0.07).sin()

@@ -75,3 +75,24 @@ impl Error {
         }
     }
 }
+
+/// An error and its causes on one line, joined with ": ", white space
+/// collapsed: what `multicapture` prints after `error: ` and what the Python
+/// package raises. A cause whose text the line already ends with (a library
+/// error that shows its source, e.g. "FILE: No such file" over "No such
+/// file") is not repeated.
+pub fn message_line(err: &(dyn std::error::Error + 'static)) -> String {
+    let mut line = String::new();
+    let mut cause = Some(err);
+    while let Some(c) = cause {
+        let msg = c.to_string();
+        if !line.ends_with(&msg) {
+            if !line.is_empty() {
+                line.push_str(": ");
+            }
+            line.push_str(&msg);
+        }
+        cause = c.source();
+    }
+    line.split_whitespace().collect::<Vec<_>>().join(" ")
+}

@@ -100,6 +100,17 @@ impl MotionMethod {
         }
     }
 
+    /// The motion stage used when none is named: auto with blue, the
+    /// paper's block matcher with the paper's estimator, none with the
+    /// per-pixel estimators (which ignore motion).
+    pub fn default_for(estimator: EstimatorKind) -> Self {
+        match estimator {
+            EstimatorKind::Blue => MotionMethod::Auto,
+            EstimatorKind::Paper => MotionMethod::Paper,
+            EstimatorKind::First | EstimatorKind::Last | EstimatorKind::Liu => MotionMethod::None,
+        }
+    }
+
     /// The name.
     pub fn name(self) -> &'static str {
         match self {

@@ -24,7 +24,7 @@
 //! converts. Output images are photocurrent estimates in DV at the full exposure
 //! `N * tau_s` (see [`crate::estimate`]).
 
-use ndarray::{Array3, ArrayView2, Axis};
+use ndarray::{Array3, ArrayView2, ArrayView3, Axis, CowArray, Ix3};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
@@ -315,16 +315,35 @@ impl StackMeta {
 }
 
 /// A validated stack: `N + 1` frames (capture, row, col) and their sidecar.
+///
+/// The frames are either owned ([`CaptureStack::new`], a `CaptureStack<'static>`)
+/// or borrowed from memory the caller keeps ([`CaptureStack::from_view`], e.g. a
+/// numpy array read without a copy); every stage reads them through
+/// [`CaptureStack::data`] alike.
 #[derive(Debug, Clone)]
-pub struct CaptureStack {
-    data: Array3<f32>,
+pub struct CaptureStack<'a> {
+    data: CowArray<'a, f32, Ix3>,
     meta: StackMeta,
 }
 
-impl CaptureStack {
-    /// Builds a stack, checking shape (at least 2 captures plus the reset read,
-    /// at least 1x1 pixels), finite values and the sidecar.
+impl CaptureStack<'static> {
+    /// Builds a stack that owns its frames, checking shape (at least 2
+    /// captures plus the reset read, at least 1x1 pixels), finite values and
+    /// the sidecar.
     pub fn new(data: Array3<f32>, meta: StackMeta) -> Result<Self> {
+        Self::checked(CowArray::from(data), meta)
+    }
+}
+
+impl<'a> CaptureStack<'a> {
+    /// Builds a stack over frames the caller owns, without copying them, with
+    /// the checks of [`CaptureStack::new`]. Any memory layout is accepted
+    /// (strided or not); C order reads fastest.
+    pub fn from_view(data: ArrayView3<'a, f32>, meta: StackMeta) -> Result<Self> {
+        Self::checked(CowArray::from(data), meta)
+    }
+
+    fn checked(data: CowArray<'a, f32, Ix3>, meta: StackMeta) -> Result<Self> {
         meta.validate()?;
         let (frames, rows, cols) = data.dim();
         if frames < 3 {
@@ -346,8 +365,14 @@ impl CaptureStack {
     }
 
     /// The frames, axis order (capture, row, col), in the stored units.
-    pub fn data(&self) -> &Array3<f32> {
+    pub fn data(&self) -> &CowArray<'a, f32, Ix3> {
         &self.data
+    }
+
+    /// Whether the frames are borrowed ([`CaptureStack::from_view`]) rather
+    /// than owned.
+    pub fn is_borrowed(&self) -> bool {
+        self.data.is_view()
     }
 
     /// The sidecar.
@@ -360,9 +385,9 @@ impl CaptureStack {
         &mut self.meta
     }
 
-    /// Takes the stack apart.
+    /// Takes the stack apart (copies borrowed frames).
     pub fn into_parts(self) -> (Array3<f32>, StackMeta) {
-        (self.data, self.meta)
+        (self.data.into_owned(), self.meta)
     }
 
     /// Number of captures `N` (frames minus the reset read).
@@ -469,6 +494,58 @@ impl CaptureStack {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use ndarray::ShapeBuilder;
+
+    /// A stack over borrowed frames, in C order or in any other layout,
+    /// reconstructs to the bit as the stack that owns them, and borrowing
+    /// copies nothing (the view points at the caller's memory).
+    #[test]
+    fn borrowed_frames_reconstruct_as_owned_ones() {
+        use crate::pipeline::{EstimatorKind, MotionMethod, ReconstructOptions, reconstruct};
+        use crate::progress::NoProgress;
+        use crate::simulate::{Chart, SceneSpec, SimConfig, simulate};
+        let mut cfg = SimConfig::paper_setup(SceneSpec::Chart(Chart::DeadLeaves), 60, 60, 3);
+        cfg.window = Some(crate::simulate::Window {
+            row: 60,
+            col: 60,
+            rows: 40,
+            cols: 48,
+        });
+        cfg.border = Some(4);
+        let sim = simulate(&cfg, &NoProgress).unwrap();
+        let owned = &sim.stack;
+        let fortran = {
+            let d = owned.data();
+            let mut f = Array3::<f32>::zeros(d.dim().f());
+            f.assign(d);
+            f
+        };
+        for data in [owned.data().view(), fortran.view()] {
+            let borrowed = CaptureStack::from_view(data, owned.meta().clone()).unwrap();
+            assert!(borrowed.is_borrowed() && !owned.is_borrowed());
+            assert_eq!(borrowed.data().as_ptr(), data.as_ptr());
+            for (motion, estimator) in [
+                (MotionMethod::Auto, EstimatorKind::Blue),
+                (MotionMethod::Paper, EstimatorKind::Paper),
+                (MotionMethod::None, EstimatorKind::Liu),
+            ] {
+                let opts = ReconstructOptions { motion, estimator };
+                let a = reconstruct(owned, None, &opts, &NoProgress).unwrap();
+                let b = reconstruct(&borrowed, None, &opts, &NoProgress).unwrap();
+                let bits = |r: &crate::pipeline::ReconstructOutput| -> Vec<u32> {
+                    r.reconstruction.image_dv.iter().map(|v| v.to_bits()).collect()
+                };
+                assert_eq!(bits(&a), bits(&b), "{motion:?} {estimator:?}");
+                assert_eq!(a.reconstruction.variance_dv2, b.reconstruction.variance_dv2);
+                assert_eq!(a.displacement, b.displacement);
+            }
+        }
+        // the checks of `new` apply to borrowed frames too
+        let mut bad = fortran.clone();
+        bad[[1, 2, 3]] = f32::NAN;
+        let err = CaptureStack::from_view(bad.view(), owned.meta().clone()).unwrap_err();
+        assert!(err.to_string().contains("(1, 2, 3)"), "{err}");
+    }
 
     /// `row_wells_e` gives `pixel_increments_e`'s wells to the bit, in both
     /// read modes, with and without CDS, with a floor quantizer's offset.

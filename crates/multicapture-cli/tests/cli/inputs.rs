@@ -10,7 +10,7 @@ use crate::util::{fails, ok, simulate};
 
 fn frames_of(npy: &Path) -> Array3<f32> {
     let loaded = multicapture::io::stack_file::read_stack(npy, None).unwrap();
-    loaded.stack.data().clone()
+    loaded.stack.into_parts().0
 }
 
 fn write_multipage_f32(path: &Path, frames: &Array3<f32>) {

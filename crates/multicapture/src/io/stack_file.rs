@@ -41,7 +41,7 @@ use crate::stack::{CaptureStack, FORMAT_NAME, FORMAT_VERSION, MotionTruth, Stack
 #[derive(Debug, Clone)]
 pub struct LoadedStack {
     /// The validated stack.
-    pub stack: CaptureStack,
+    pub stack: CaptureStack<'static>,
     /// The truth image (scene levels, `(rows, cols)`), when the sidecar names one.
     pub truth: Option<Array2<f32>>,
     /// The dense motion truth `(N, rows, cols, 2)`, when the sidecar's
@@ -312,12 +312,31 @@ fn read_tiff_frames(path: &Path) -> Result<Array3<f32>> {
 /// The frame files of a folder in natural order (`.png`, `.tif`, `.tiff`,
 /// any case; hidden files skipped).
 pub fn frame_files(dir: &Path) -> Result<Vec<PathBuf>> {
+    files_in_natural_order(dir, |p| {
+        matches!(extension(p).as_str(), "png" | "tif" | "tiff")
+    })
+}
+
+/// The stacks of a folder in natural order: every `NAME.npy` (any case of
+/// the extension; hidden files skipped) with its sidecar `NAME.json` beside
+/// it, so a stack's `NAME.truth.npy` and `NAME.motion.npy` and any other
+/// array are left out. What `multicapture reconstruct --out-dir` takes from
+/// a folder.
+pub fn stacks_in_folder(dir: &Path) -> Result<Vec<PathBuf>> {
+    files_in_natural_order(dir, |p| {
+        extension(p) == "npy" && sidecar_path(p).is_file()
+    })
+}
+
+/// The files of `dir` that `keep` accepts, hidden ones skipped, in natural
+/// order of their names.
+fn files_in_natural_order(dir: &Path, keep: impl Fn(&Path) -> bool) -> Result<Vec<PathBuf>> {
     let mut files = Vec::new();
     for entry in std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))? {
         let entry = entry.map_err(|e| Error::io(dir, e))?;
         let p = entry.path();
         let hidden = entry.file_name().to_string_lossy().starts_with('.');
-        if !hidden && p.is_file() && matches!(extension(&p).as_str(), "png" | "tif" | "tiff") {
+        if !hidden && p.is_file() && keep(&p) {
             files.push(p);
         }
     }

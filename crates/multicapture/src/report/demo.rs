@@ -108,7 +108,7 @@ pub struct Demo {
     /// What ran.
     pub config: DemoConfig,
     /// The simulated stack.
-    pub stack: CaptureStack,
+    pub stack: CaptureStack<'static>,
     /// Its truth, scene levels.
     pub truth: Array2<f32>,
     /// Each row's result, in row order.

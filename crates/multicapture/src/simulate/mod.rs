@@ -108,7 +108,7 @@ impl SimConfig {
 pub struct Simulation {
     /// The stack; its sidecar's `truth` holds the motion (`image` is left
     /// empty for the writer to fill in with the truth image's file name).
-    pub stack: CaptureStack,
+    pub stack: CaptureStack<'static>,
     /// The (masked) scene seen by the sensor at the first capture's mean
     /// position (mean pose), in scene levels, `(rows, cols)`.
     pub truth: Array2<f32>,

@@ -57,7 +57,7 @@ fn run(scene: &Array2<f64>, positions: &[[f64; 2]], sensor: &SensorConfig) -> Si
 }
 
 /// Frames as f64 pixel samples: `out[k]` holds frame k's values.
-fn frames(stack: &Array3<f32>) -> Vec<Vec<f64>> {
+fn frames(stack: &ndarray::ArrayRef3<f32>) -> Vec<Vec<f64>> {
     stack
         .axis_iter(Axis(0))
         .map(|f| f.iter().map(|&v| f64::from(v)).collect())

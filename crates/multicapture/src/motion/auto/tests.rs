@@ -126,7 +126,7 @@ enum Motion {
 }
 
 struct Synthetic {
-    stack: CaptureStack,
+    stack: CaptureStack<'static>,
     truth: Array4<f32>,
     object_mask: Option<Vec<bool>>,
 }
