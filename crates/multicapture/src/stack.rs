@@ -533,7 +533,11 @@ mod tests {
                 let a = reconstruct(owned, None, &opts, &NoProgress).unwrap();
                 let b = reconstruct(&borrowed, None, &opts, &NoProgress).unwrap();
                 let bits = |r: &crate::pipeline::ReconstructOutput| -> Vec<u32> {
-                    r.reconstruction.image_dv.iter().map(|v| v.to_bits()).collect()
+                    r.reconstruction
+                        .image_dv
+                        .iter()
+                        .map(|v| v.to_bits())
+                        .collect()
                 };
                 assert_eq!(bits(&a), bits(&b), "{motion:?} {estimator:?}");
                 assert_eq!(a.reconstruction.variance_dv2, b.reconstruction.variance_dv2);

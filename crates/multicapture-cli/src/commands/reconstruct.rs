@@ -6,6 +6,7 @@ use anyhow::{Context, Result, anyhow, bail};
 use multicapture::io::{image_file, stack_file};
 use multicapture::pipeline::{self, EstimatorKind, MotionMethod, ReconstructOptions};
 
+use super::batch;
 use crate::paths;
 use crate::progress::TerminalProgress;
 
@@ -13,8 +14,12 @@ use crate::progress::TerminalProgress;
 #[derive(clap::Args)]
 pub struct Args {
     /// The stack: NAME.npy (sidecar NAME.json beside it), NAME.json, a
-    /// multi-page TIFF or a folder of frames (these two need --meta).
-    pub stack: PathBuf,
+    /// multi-page TIFF or a folder of frames (these two need --meta). With
+    /// --out-dir: any number of stacks, each a NAME.npy, a glob of them
+    /// ('runs/*.npy', quoted; wildcards * and ? in the file name) or a
+    /// folder (its NAME.npy files with a NAME.json beside them).
+    #[arg(required = true, num_args = 1.., value_name = "STACK")]
+    pub stacks: Vec<PathBuf>,
     /// Sidecar to use instead of the one beside the stack.
     #[arg(long, value_name = "FILE.json")]
     pub meta: Option<PathBuf>,
@@ -33,8 +38,25 @@ pub struct Args {
     pub motion: Option<String>,
     /// Output image, by extension: .exr or .tif (f32), .npy (f32), .png
     /// (16-bit, clipped). DV at the full exposure N*tau; may exceed the ADC range.
-    #[arg(long, value_name = "IMAGE")]
-    pub out: PathBuf,
+    #[arg(long, value_name = "IMAGE", required_unless_present = "out_dir")]
+    pub out: Option<PathBuf>,
+    /// Batch mode: reconstruct every stack given into DIR/NAME.EXT (EXT
+    /// from --format); a stack that fails is reported and the rest are done;
+    /// the exit status is 1 if any failed.
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["out", "variance", "chi2", "kept", "motion_field", "preview"])]
+    pub out_dir: Option<PathBuf>,
+    /// With --out-dir: the image format, exr, tif, npy or png.
+    #[arg(long, default_value = "exr", requires = "out_dir")]
+    pub format: String,
+    /// With --out-dir: diagnostics to write beside each image, comma
+    /// separated: variance (NAME.var.npy), chi2 (NAME.chi2.npy), kept
+    /// (NAME.kept.npy), motion-field (NAME.motion-field.npy), preview
+    /// (NAME.preview.png).
+    #[arg(long, value_delimiter = ',', value_name = "LIST", requires = "out_dir")]
+    pub write: Vec<String>,
+    /// With --out-dir: skip a stack whose image exists already (resume a batch).
+    #[arg(long, requires = "out_dir")]
+    pub skip_existing: bool,
     /// Write the variance of each estimate (output units squared), .npy.
     #[arg(long, value_name = "FILE.npy")]
     pub variance: Option<PathBuf>,
@@ -76,17 +98,66 @@ fn require_ext(flag: &str, path: &Path, valid: &[&str]) -> Result<()> {
     }
 }
 
-/// Runs `reconstruct`.
+/// Runs `reconstruct`: one stack, or with `--out-dir` a batch.
 pub fn run(args: Args) -> Result<()> {
     let estimator = EstimatorKind::parse(&args.estimator)?;
-    let motion = match (&args.motion, estimator) {
-        (Some(m), _) => MotionMethod::parse(m)?,
-        (None, EstimatorKind::Paper) => MotionMethod::Paper,
-        (None, EstimatorKind::First | EstimatorKind::Last | EstimatorKind::Liu) => {
-            MotionMethod::None
-        }
-        (None, EstimatorKind::Blue) => MotionMethod::Auto,
+    let motion = match &args.motion {
+        Some(m) => MotionMethod::parse(m)?,
+        None => MotionMethod::default_for(estimator),
     };
+    let opts = ReconstructOptions { motion, estimator };
+    if let Some(dir) = &args.out_dir {
+        return batch::run(&args, dir, &opts);
+    }
+    let [stack] = args.stacks.as_slice() else {
+        bail!(
+            "{} stacks given with --out; give one, or several with --out-dir DIR",
+            args.stacks.len()
+        );
+    };
+    let job = Job {
+        stack: stack.clone(),
+        out: args.out.clone().context("--out or --out-dir is required")?,
+        variance: args.variance.clone(),
+        chi2: args.chi2.clone(),
+        kept: args.kept.clone(),
+        motion_field: args.motion_field.clone(),
+        preview: args.preview.clone(),
+    };
+    run_one(&job, args.meta.as_deref(), &opts, args.quiet)?;
+    if !args.quiet {
+        eprintln!("wrote {}", job.out.display());
+    }
+    Ok(())
+}
+
+/// One stack's reconstruction: the stack and where each output goes.
+pub struct Job {
+    /// The stack (as the positional argument of single mode).
+    pub stack: PathBuf,
+    /// The image.
+    pub out: PathBuf,
+    /// `--variance`.
+    pub variance: Option<PathBuf>,
+    /// `--chi2`.
+    pub chi2: Option<PathBuf>,
+    /// `--kept`.
+    pub kept: Option<PathBuf>,
+    /// `--motion-field`.
+    pub motion_field: Option<PathBuf>,
+    /// `--preview`.
+    pub preview: Option<PathBuf>,
+}
+
+/// Checks one job's paths, reconstructs and writes its outputs (all of them
+/// or none).
+pub fn run_one(
+    args: &Job,
+    meta: Option<&Path>,
+    opts: &ReconstructOptions,
+    quiet: bool,
+) -> Result<()> {
+    let estimator = opts.estimator;
     require_ext("--out", &args.out, &["exr", "tif", "tiff", "npy", "png"])?;
     let npy_outputs = [
         ("--variance", &args.variance),
@@ -109,7 +180,7 @@ pub fn run(args: Args) -> Result<()> {
     if args.stack.is_file() {
         inputs.extend(paths::stack_files(&args.stack.with_extension("npy")));
     }
-    inputs.extend(args.meta.clone());
+    inputs.extend(meta.map(Path::to_path_buf));
     let input_refs: Vec<&Path> = inputs.iter().map(|p| p.as_path()).collect();
     paths::check_outputs(&input_refs, &outputs)?;
     if args.stack.is_dir() {
@@ -123,13 +194,12 @@ pub fn run(args: Args) -> Result<()> {
         }
     }
 
-    let loaded = stack_file::read_stack(&args.stack, args.meta.as_deref())?;
-    let progress = TerminalProgress::new(args.quiet);
-    let opts = ReconstructOptions { motion, estimator };
+    let loaded = stack_file::read_stack(&args.stack, meta)?;
+    let progress = TerminalProgress::new(quiet);
     let out = pipeline::reconstruct(
         &loaded.stack,
         loaded.motion_field.as_ref().map(|f| f.view()),
-        &opts,
+        opts,
         &progress,
     )?;
     let rec = &out.reconstruction;
@@ -166,9 +236,6 @@ pub fn run(args: Args) -> Result<()> {
             std::fs::rename(&staged, p).with_context(|| format!("{}", p.display()))?;
         }
     }
-    if !args.quiet {
-        eprintln!("wrote {}", args.out.display());
-    }
     Ok(())
 }
 
@@ -190,7 +257,7 @@ fn stage(target: &Path, write: impl FnOnce(&Path) -> multicapture::Result<()>) -
 
 /// Writes the image and every diagnostic the flags ask for, each to its
 /// staging path.
-fn write_outputs(args: &Args, out: &pipeline::ReconstructOutput) -> Result<()> {
+fn write_outputs(args: &Job, out: &pipeline::ReconstructOutput) -> Result<()> {
     let rec = &out.reconstruction;
     stage(&args.out, |p| image_file::write_image(p, &rec.image_dv))?;
     if let (Some(t), Some(v)) = (&args.variance, &rec.variance_dv2) {

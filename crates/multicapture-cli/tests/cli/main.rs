@@ -7,6 +7,7 @@
 //! linked once.
 
 mod bad_input;
+mod batch;
 mod happy;
 mod help;
 mod inputs;

@@ -323,9 +323,7 @@ pub fn frame_files(dir: &Path) -> Result<Vec<PathBuf>> {
 /// array are left out. What `multicapture reconstruct --out-dir` takes from
 /// a folder.
 pub fn stacks_in_folder(dir: &Path) -> Result<Vec<PathBuf>> {
-    files_in_natural_order(dir, |p| {
-        extension(p) == "npy" && sidecar_path(p).is_file()
-    })
+    files_in_natural_order(dir, |p| extension(p) == "npy" && sidecar_path(p).is_file())
 }
 
 /// The files of `dir` that `keep` accepts, hidden ones skipped, in natural
