@@ -152,40 +152,40 @@ pub struct Job {
 /// Checks one job's paths, reconstructs and writes its outputs (all of them
 /// or none).
 pub fn run_one(
-    args: &Job,
+    job: &Job,
     meta: Option<&Path>,
     opts: &ReconstructOptions,
     quiet: bool,
 ) -> Result<()> {
     let estimator = opts.estimator;
-    require_ext("--out", &args.out, &["exr", "tif", "tiff", "npy", "png"])?;
+    require_ext("--out", &job.out, &["exr", "tif", "tiff", "npy", "png"])?;
     let npy_outputs = [
-        ("--variance", &args.variance),
-        ("--chi2", &args.chi2),
-        ("--kept", &args.kept),
-        ("--motion-field", &args.motion_field),
+        ("--variance", &job.variance),
+        ("--chi2", &job.chi2),
+        ("--kept", &job.kept),
+        ("--motion-field", &job.motion_field),
     ];
     for (flag, p) in &npy_outputs {
         if let Some(p) = p {
             require_ext(flag, p, &["npy"])?;
         }
     }
-    if let Some(p) = &args.preview {
+    if let Some(p) = &job.preview {
         require_ext("--preview", p, &["png"])?;
     }
-    let mut outputs: Vec<&Path> = vec![&args.out];
+    let mut outputs: Vec<&Path> = vec![&job.out];
     outputs.extend(npy_outputs.iter().filter_map(|(_, p)| p.as_deref()));
-    outputs.extend(args.preview.as_deref());
-    let mut inputs: Vec<PathBuf> = vec![args.stack.clone()];
-    if args.stack.is_file() {
-        inputs.extend(paths::stack_files(&args.stack.with_extension("npy")));
+    outputs.extend(job.preview.as_deref());
+    let mut inputs: Vec<PathBuf> = vec![job.stack.clone()];
+    if job.stack.is_file() {
+        inputs.extend(paths::stack_files(&job.stack.with_extension("npy")));
     }
     inputs.extend(meta.map(Path::to_path_buf));
     let input_refs: Vec<&Path> = inputs.iter().map(|p| p.as_path()).collect();
     paths::check_outputs(&input_refs, &outputs)?;
-    if args.stack.is_dir() {
+    if job.stack.is_dir() {
         for out in &outputs {
-            if out.parent().and_then(|p| p.canonicalize().ok()) == args.stack.canonicalize().ok() {
+            if out.parent().and_then(|p| p.canonicalize().ok()) == job.stack.canonicalize().ok() {
                 bail!(
                     "output {} is inside the input frame folder; write it elsewhere",
                     out.display()
@@ -194,7 +194,7 @@ pub fn run_one(
         }
     }
 
-    let loaded = stack_file::read_stack(&args.stack, meta)?;
+    let loaded = stack_file::read_stack(&job.stack, meta)?;
     let progress = TerminalProgress::new(quiet);
     let out = pipeline::reconstruct(
         &loaded.stack,
@@ -204,26 +204,26 @@ pub fn run_one(
     )?;
     let rec = &out.reconstruction;
 
-    if args.variance.is_some() && rec.variance_dv2.is_none() {
+    if job.variance.is_some() && rec.variance_dv2.is_none() {
         bail!(
             "--variance: the {} estimator reports no variance (blue does)",
             estimator.name()
         );
     }
-    if args.chi2.is_some() && rec.chi2.is_none() {
+    if job.chi2.is_some() && rec.chi2.is_none() {
         bail!(
             "--chi2: the {} estimator reports no chi-square (blue does)",
             estimator.name()
         );
     }
-    if args.motion_field.is_some() && out.displacement.is_none() {
+    if job.motion_field.is_some() && out.displacement.is_none() {
         bail!("--motion-field: no motion field with --motion none or a per-pixel estimator");
     }
 
     // Every output is first written (each atomically) under a hidden staging
     // name beside its target; only when all are complete are they renamed
     // into place. A failed run leaves no output and replaces no earlier file.
-    let written = write_outputs(&args, &out);
+    let written = write_outputs(job, &out);
     if written.is_err() {
         for p in &outputs {
             let _ = std::fs::remove_file(staging_path(p));
@@ -257,22 +257,22 @@ fn stage(target: &Path, write: impl FnOnce(&Path) -> multicapture::Result<()>) -
 
 /// Writes the image and every diagnostic the flags ask for, each to its
 /// staging path.
-fn write_outputs(args: &Job, out: &pipeline::ReconstructOutput) -> Result<()> {
+fn write_outputs(job: &Job, out: &pipeline::ReconstructOutput) -> Result<()> {
     let rec = &out.reconstruction;
-    stage(&args.out, |p| image_file::write_image(p, &rec.image_dv))?;
-    if let (Some(t), Some(v)) = (&args.variance, &rec.variance_dv2) {
+    stage(&job.out, |p| image_file::write_image(p, &rec.image_dv))?;
+    if let (Some(t), Some(v)) = (&job.variance, &rec.variance_dv2) {
         stage(t, |p| image_file::write_npy_f32(p, v))?;
     }
-    if let (Some(t), Some(c)) = (&args.chi2, &rec.chi2) {
+    if let (Some(t), Some(c)) = (&job.chi2, &rec.chi2) {
         stage(t, |p| image_file::write_npy_f32(p, c))?;
     }
-    if let Some(t) = &args.kept {
+    if let Some(t) = &job.kept {
         stage(t, |p| image_file::write_npy_u16(p, &rec.kept_reads))?;
     }
-    if let (Some(t), Some(d)) = (&args.motion_field, &out.displacement) {
+    if let (Some(t), Some(d)) = (&job.motion_field, &out.displacement) {
         stage(t, |p| image_file::write_npy_f32(p, d))?;
     }
-    if let Some(t) = &args.preview {
+    if let Some(t) = &job.preview {
         stage(t, |p| image_file::write_preview(p, &rec.image_dv, None))?;
     }
     Ok(())
