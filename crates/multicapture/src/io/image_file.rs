@@ -351,7 +351,13 @@ fn write_exr(path: &Path, image: &Array2<f32>) -> Result<()> {
     let layer = Layer::new(
         (image.ncols(), image.nrows()),
         LayerAttributes::default(),
-        Encoding::FAST_LOSSLESS,
+        // Tiles in increasing order: the crate compresses them in parallel
+        // and, with the default unspecified order, writes them as they
+        // finish, so the same image gave different bytes from run to run.
+        Encoding {
+            line_order: LineOrder::Increasing,
+            ..Encoding::FAST_LOSSLESS
+        },
         AnyChannels::sort(SmallVec::from_vec(vec![channel])),
     );
     let exr_image = Image::from_layer(layer);
@@ -367,7 +373,8 @@ fn write_exr(path: &Path, image: &Array2<f32>) -> Result<()> {
 
 /// Writes an output image, format by extension:
 ///
-/// - `.exr`: OpenEXR, one f32 channel named `Y`, lossless (ZIP) compression;
+/// - `.exr`: OpenEXR, one f32 channel named `Y`, lossless (RLE) compression in
+///   64x64 tiles written in increasing order (the same image, the same bytes);
 /// - `.tif` / `.tiff`: TIFF, one f32 sample per pixel (`Gray32Float`);
 /// - `.npy`: f32 `(rows, cols)`, C order;
 /// - `.png`: 16-bit grayscale, values rounded to nearest and clipped to
@@ -474,6 +481,26 @@ pub fn write_bytes(path: &Path, bytes: &[u8]) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The EXR writer's tiles are in increasing order whatever the threads
+    /// did (the file's bytes are a function of the image alone), and the
+    /// image reads back exactly.
+    #[test]
+    fn exr_tiles_are_written_in_increasing_order() {
+        let dir = tempfile::tempdir().unwrap();
+        let image = Array2::from_shape_fn((150, 190), |(r, c)| (r * 7 + c * 13) as f32 * 0.37);
+        let p = dir.path().join("x.exr");
+        write_image(&p, &image).unwrap();
+        let meta = exr::meta::MetaData::read_from_file(&p, false).unwrap();
+        assert_eq!(
+            meta.headers[0].line_order,
+            exr::meta::attribute::LineOrder::Increasing
+        );
+        assert_eq!(read_image(&p).unwrap(), image);
+        let q = dir.path().join("y.exr");
+        write_image(&q, &image).unwrap();
+        assert_eq!(std::fs::read(&p).unwrap(), std::fs::read(&q).unwrap());
+    }
     use crate::io::test_support::files_in;
     use ndarray::{Array3, array};
 
