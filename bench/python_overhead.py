@@ -6,11 +6,12 @@ reconstruction (auto motion + blue by default) of the same stack.
 Simulates a SIZExSIZExN stack (once, into target/bench-python/), then, in
 fresh processes, alternately: the library through
 `cargo run --release --example time_reconstruct` and the package through
-`mc.load` + `mc.reconstruct`, REPS timed calls each (after one warm-up call
-in the same process). Reports the median time of each and their ratio, and
+`mc.load` + `mc.reconstruct`, REPS timed calls each. Reports the median time of each and their ratio, and
 the peak resident memory above what the loaded stack holds, for the library,
 for the package given the loaded float32 array (no copy), and for the package
-given a float64 copy of it (a control: a copy shows up as ~4 bytes/sample).
+given a float64 copy of it (a control: the float32 copy it makes shows up as
+4 bytes a sample), and what `mc.Stack(array, meta)` itself adds to the resident
+memory in both cases.
 Run on a quiet machine: the ratio is what counts (both run in one go).
 """
 
@@ -40,6 +41,7 @@ if variant == "float64":
     data = data.astype(np.float64)
 loaded_kib = rss_kib()
 stack = mc.Stack(data, loaded.meta)
+stack_kib = rss_kib()
 times = []
 for _ in range(reps):
     t = time.perf_counter()
@@ -47,7 +49,7 @@ for _ in range(reps):
     times.append(time.perf_counter() - t)
     del r
 peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-print(json.dumps({"times": times, "loaded_kib": loaded_kib, "peak_kib": peak,
+print(json.dumps({"times": times, "loaded_kib": loaded_kib, "peak_kib": peak, "stack_kib": stack_kib,
                   "shares_memory": bool(np.shares_memory(stack.data, loaded.data))}))
 """
 
@@ -102,7 +104,7 @@ def main() -> None:
     for _ in range(a.rounds):
         rust.append(rust_run(stack, a.reps, a.estimator, a.motion))
         py.append(py_run(stack, a.reps, "float32", a.estimator, a.motion))
-    py64.append(py_run(stack, 1, "float64", a.estimator, a.motion))
+    py64.append(py_run(stack, a.reps, "float64", a.estimator, a.motion))
     t_rust = statistics.median(t for r in rust for t in r["times"])
     t_py = statistics.median(t for r in py for t in r["times"])
     mib = lambda kib: kib / 1024
@@ -114,6 +116,8 @@ def main() -> None:
           f"({(t_py / t_rust - 1) * 100:+.2f}%)")
     print(f"peak RSS above the loaded stack: library {extra(rust):.0f} MiB, package (float32, no copy) "
           f"{extra(py):.0f} MiB, package (float64 input, converted) {extra(py64):.0f} MiB")
+    grow = lambda runs: max(mib(r["stack_kib"] - r["loaded_kib"]) for r in runs)
+    print(f"RSS added by mc.Stack(array, meta): float32 {grow(py):.1f} MiB, float64 (converted) {grow(py64):.1f} MiB")
     print(f"package's stack shares the loaded array's memory: {all(r['shares_memory'] for r in py)}")
 
 
