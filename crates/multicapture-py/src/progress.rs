@@ -8,7 +8,7 @@
 //! done (the work itself cannot be interrupted half-way).
 
 use std::sync::Mutex;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use pyo3::prelude::*;
@@ -21,6 +21,10 @@ pub struct CallbackProgress {
     callback: Option<Py<PyAny>>,
     phase: Mutex<Phase>,
     done: AtomicU64,
+    /// A call of the callback is running.
+    calling: AtomicBool,
+    /// The callback raised (its exception is in `error`).
+    failed: AtomicBool,
     error: Mutex<Option<PyErr>>,
 }
 
@@ -41,6 +45,8 @@ impl CallbackProgress {
                 last_call: Instant::now(),
             }),
             done: AtomicU64::new(0),
+            calling: AtomicBool::new(false),
+            failed: AtomicBool::new(false),
             error: Mutex::new(None),
         }
     }
@@ -50,21 +56,33 @@ impl CallbackProgress {
         self.error.lock().unwrap_or_else(|e| e.into_inner()).take()
     }
 
-    fn call(&self, what: &str, done: u64, total: u64) {
+    /// Calls the callback (taking the GIL) unless it failed before. No lock
+    /// of ours is held meanwhile: the callback may release the GIL, and
+    /// another thread of ours may then take it. `optional` calls (progress
+    /// within a phase) are skipped while another is running.
+    fn call(&self, what: &str, done: u64, total: u64, optional: bool) {
         let Some(cb) = &self.callback else { return };
-        Python::attach(|py| {
-            let mut error = self.error.lock().unwrap_or_else(|e| e.into_inner());
-            if error.is_some() {
-                return;
-            }
-            let outcome = cb.call1(py, (what, done.min(total), total)).and_then(|_| {
-                // Ctrl-C while we work: remember it like a callback's exception.
-                py.check_signals()
-            });
-            if let Err(e) = outcome {
-                *error = Some(e);
-            }
+        if self.failed.load(Ordering::Acquire) {
+            return;
+        }
+        if optional && self.calling.swap(true, Ordering::AcqRel) {
+            return;
+        }
+        let outcome = Python::attach(|py| {
+            cb.call1(py, (what, done.min(total), total))
+                // Ctrl-C while we work: remembered like a callback's exception.
+                .and_then(|_| py.check_signals())
         });
+        if optional {
+            self.calling.store(false, Ordering::Release);
+        }
+        if let Err(e) = outcome {
+            let mut slot = self.error.lock().unwrap_or_else(|e| e.into_inner());
+            if slot.is_none() {
+                *slot = Some(e);
+            }
+            self.failed.store(true, Ordering::Release);
+        }
     }
 }
 
@@ -80,7 +98,7 @@ impl multicapture::Progress for CallbackProgress {
             phase.total = total;
             phase.last_call = Instant::now();
         }
-        self.call(what, 0, total);
+        self.call(what, 0, total, false);
     }
 
     fn inc(&self, n: u64) {
@@ -98,7 +116,7 @@ impl multicapture::Progress for CallbackProgress {
         phase.last_call = Instant::now();
         let (what, total) = (phase.what.clone(), phase.total);
         drop(phase);
-        self.call(&what, done, total);
+        self.call(&what, done, total, true);
     }
 
     fn finish(&self) {
@@ -109,6 +127,6 @@ impl multicapture::Progress for CallbackProgress {
             let phase = self.phase.lock().unwrap_or_else(|e| e.into_inner());
             (phase.what.clone(), phase.total)
         };
-        self.call(&what, total, total);
+        self.call(&what, total, total, false);
     }
 }

@@ -128,7 +128,7 @@ pub fn reconstruct(
     };
     let opts = ReconstructOptions { motion, estimator };
     let progress = CallbackProgress::new(progress);
-    let out = stack.with_views(py, Some(()), |s, _, field| {
+    let out = stack.with_views(py, true, |s, _, field| {
         pipeline::reconstruct(s, field, &opts, &progress).map_err(py_err)
     });
     if let Some(e) = progress.take_error() {
@@ -163,7 +163,7 @@ pub fn evaluate<'py>(
     let image = f32_array::<Ix2>(image, "image", "(rows, cols)")?;
     let image = image.try_readonly().map_err(|e| py_msg(e.to_string()))?;
     let view = image.as_array();
-    let m = stack.with_views(py, Some(()), |s, truth, _| {
+    let m = stack.with_views(py, true, |s, truth, _| {
         let truth = truth.ok_or_else(|| {
             py_msg(match stack.sidecar_path() {
                 Some(p) => format!(

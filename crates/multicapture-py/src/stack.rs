@@ -119,7 +119,7 @@ impl Stack {
             sidecar,
         };
         // the library's checks of the frames and the sidecar together
-        stack.with_stack(py, None, |_| Ok(()))?;
+        stack.with_stack(py, false, |_| Ok(()))?;
         Ok(stack)
     }
 
@@ -143,22 +143,22 @@ impl Stack {
 
     /// Runs `f` on a library stack that borrows this one's numpy memory (no
     /// copy) with the truth image and motion field as views, the GIL
-    /// released when `release` is given. The frames are checked again first
+    /// released when `release_gil`. The frames are checked again first
     /// (finite values), since Python code may have changed them.
     pub fn with_stack<R: Send>(
         &self,
         py: Python<'_>,
-        release: Option<()>,
+        release_gil: bool,
         f: impl FnOnce(&CaptureStack<'_>) -> PyResult<R> + Send,
     ) -> PyResult<R> {
-        self.with_views(py, release, |s, _, _| f(s))
+        self.with_views(py, release_gil, |s, _, _| f(s))
     }
 
     /// [`Stack::with_stack`] that also passes the truth image and motion field.
     pub fn with_views<R: Send>(
         &self,
         py: Python<'_>,
-        release: Option<()>,
+        release_gil: bool,
         f: impl FnOnce(
             &CaptureStack<'_>,
             Option<ArrayView2<'_, f32>>,
@@ -194,10 +194,7 @@ impl Stack {
             })?;
             f(&stack, truth_view, field_view)
         };
-        match release {
-            Some(()) => py.detach(work),
-            None => work(),
-        }
+        if release_gil { py.detach(work) } else { work() }
     }
 
     /// The sidecar.
@@ -366,7 +363,7 @@ impl Stack {
     /// (and NAME.motion.npy with a motion field), atomically, as `multicapture
     /// simulate` does.
     fn save(&self, py: Python<'_>, path: PathBuf) -> PyResult<()> {
-        self.with_views(py, Some(()), |s, truth, field| {
+        self.with_views(py, true, |s, truth, field| {
             let truth = truth.map(|t| t.to_owned());
             let field = field.map(|f| f.to_owned());
             stack_file::write_stack_with_motion(&path, s, truth.as_ref(), field.as_ref())

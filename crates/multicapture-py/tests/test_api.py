@@ -253,3 +253,18 @@ def test_tqdm_progress(sim_stack, capsys):
 
 def test_stacks_in_lists_stacks_with_sidecars(sim_stack):
     assert mc.stacks_in(sim_stack.parent) == [str(sim_stack)]
+
+
+def test_a_slow_callback_that_releases_the_gil_does_not_block_the_work():
+    # time.sleep releases the GIL: other threads of the library may then take
+    # it to report; no lock of ours may be held across the call.
+    stack = mc.simulate("chart:dead-leaves", window="1,1,160,160", motion="linear:3,3", seed=2)
+    calls = []
+
+    def slow(what, done, total):
+        calls.append((what, done, total))
+        time.sleep(0.15)
+
+    r = mc.reconstruct(stack, progress=slow)
+    assert r.image.shape == (160, 160) and len(calls) >= 4
+    assert r.image.tobytes() == mc.reconstruct(stack).image.tobytes()
