@@ -24,6 +24,16 @@ pub enum Error {
         /// What is wrong and what is valid.
         msg: String,
     },
+    /// A stack's sidecar is not where it was looked for (beside the data).
+    #[error(
+        "{path}: stack sidecar not found (looked for it beside {data}); a stack needs its sidecar NAME.json beside NAME.npy"
+    )]
+    MissingSidecar {
+        /// Where the sidecar was looked for.
+        path: PathBuf,
+        /// The data file it belongs to.
+        data: PathBuf,
+    },
     /// A stack (data plus metadata) is inconsistent or unusable.
     #[error("invalid stack: {0}")]
     InvalidStack(String),
@@ -34,6 +44,20 @@ pub enum Error {
         name: &'static str,
         /// What is wrong and what is valid.
         msg: String,
+    },
+    /// An input or a request needs more memory than the limit in force
+    /// ([`crate::limits`]).
+    #[error(
+        "{what} needs {needed} of memory, over the limit of {limit}; if the machine has the memory, raise the limit with --max-memory SIZE or {env}=SIZE",
+        env = crate::limits::MAX_MEMORY_ENV
+    )]
+    MemoryLimit {
+        /// What was to be allocated (names the file where there is one).
+        what: String,
+        /// The size it needs, for people.
+        needed: String,
+        /// The limit, for people.
+        limit: String,
     },
     /// A name (chart, estimator, motion model, ...) is not one we know.
     #[error("unknown {what} '{name}'; valid: {valid}")]

@@ -25,12 +25,15 @@
 //!   `multicapture reconstruct` runs;
 //! - [`metrics`]: image-quality measures against ground truth (section III);
 //! - [`reproduce`]: the paper's Table 1 and Figures 6-7, end to end;
-//! - [`report`]: figures and the demo's HTML report.
+//! - [`report`]: figures and the demo's HTML report;
+//! - [`limits`]: the memory guard every reader and command checks before it
+//!   allocates.
 #![deny(missing_docs)]
 
 pub mod error;
 pub mod estimate;
 pub mod io;
+pub mod limits;
 pub mod metrics;
 pub mod motion;
 pub mod pipeline;
@@ -40,6 +43,9 @@ pub mod reproduce;
 pub mod simulate;
 pub mod stack;
 pub mod tracks;
+
+#[cfg(test)]
+mod shared_data;
 
 pub use error::{Error, Result};
 pub use progress::{NoProgress, Progress};

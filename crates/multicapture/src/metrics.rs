@@ -577,13 +577,9 @@ mod tests {
     /// The Table-1 figures of the reference runs of the paper's own code
     /// (`params.txt`: std10, std160, stdEst, stdPerf) from its output images.
     #[test]
+    #[ignore = "needs ../shared/reference"]
     fn paper_std_reproduces_reference_runs() {
-        let root = concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/reference");
-        let root = std::path::Path::new(root);
-        if !root.is_dir() {
-            eprintln!("skipping: {} not found", root.display());
-            return;
-        }
+        let root = crate::shared_data::path("reference");
         for run in ["cameraman_seed1", "checker_noisefree"] {
             let dir = root.join(run);
             let params = std::fs::read_to_string(dir.join("params.txt")).unwrap();

@@ -191,9 +191,56 @@ pub struct ReconstructOutput {
     pub paper_field: Option<MotionField>,
 }
 
+/// About how much memory [`reconstruct`] needs for `stack` with `opts`,
+/// bytes: the stack's own size (f32) times a factor per kind of work, from
+/// peak resident sizes measured on a 65x256x256 stack (17 MB): 2.3x for the
+/// per-pixel estimators, 6.0x for blue along tracks, 12x for the paper's
+/// estimator (which works on f64 copies), rounded up to 3, 8 and 14.
+pub fn working_memory_bytes(stack: &CaptureStack, opts: &ReconstructOptions) -> Option<u128> {
+    let factor = match (opts.estimator, opts.motion) {
+        (EstimatorKind::Paper, _) => 14,
+        (EstimatorKind::Blue, m) if m != MotionMethod::None => 8,
+        _ => 3,
+    };
+    crate::limits::array_bytes(stack.data().shape(), std::mem::size_of::<f32>())
+        .and_then(|b| b.checked_mul(factor))
+}
+
 /// Runs the motion stage and the estimator. `truth_field` is the dense truth
 /// displacement of a simulated stack whose sidecar says `"kind": "field"`.
+///
+/// Before any work, [`working_memory_bytes`] is checked against the memory
+/// limit ([`crate::limits`]). An image with a non-finite value is an error,
+/// never a result (the sidecar's ranges, [`crate::stack::MAX_ELECTRONS`],
+/// are meant to make that impossible).
 pub fn reconstruct(
+    stack: &CaptureStack,
+    truth_field: Option<ArrayView4<f32>>,
+    opts: &ReconstructOptions,
+    progress: &dyn Progress,
+) -> Result<ReconstructOutput> {
+    crate::limits::check_memory(
+        format!(
+            "reconstructing a {}x{}x{} stack with --estimator {} --motion {}",
+            stack.captures() + 1,
+            stack.rows(),
+            stack.cols(),
+            opts.estimator.name(),
+            opts.motion.name()
+        ),
+        working_memory_bytes(stack, opts),
+    )?;
+    let out = reconstruct_unchecked(stack, truth_field, opts, progress)?;
+    let image = &out.reconstruction.image_dv;
+    if let Some((idx, v)) = image.indexed_iter().find(|(_, v)| !v.is_finite()) {
+        return Err(Error::InvalidStack(format!(
+            "the estimate at (row, col) = {idx:?} is {v}: the stack's values and its sidecar's gain_e_per_dv give an image f32 cannot hold"
+        )));
+    }
+    Ok(out)
+}
+
+fn reconstruct_unchecked(
     stack: &CaptureStack,
     truth_field: Option<ArrayView4<f32>>,
     opts: &ReconstructOptions,
@@ -382,12 +429,7 @@ pub fn truth_displacement(
     })?;
     match &truth.motion {
         MotionTruth::Global { positions } => {
-            if positions.len() != n {
-                return Err(Error::InvalidStack(format!(
-                    "truth.motion has {} positions for {n} captures",
-                    positions.len()
-                )));
-            }
+            check_positions_count(positions, n)?;
             let p0 = positions[0];
             let mut d = Array4::<f32>::zeros((n, rows, cols, 2));
             for (k, p) in positions.iter().enumerate() {
@@ -415,6 +457,17 @@ pub fn truth_displacement(
     }
 }
 
+/// The sidecar's global truth motion must give one position per capture.
+fn check_positions_count(positions: &[[f64; 2]], captures: usize) -> Result<()> {
+    if positions.len() == captures {
+        return Ok(());
+    }
+    Err(Error::InvalidStack(format!(
+        "the sidecar's truth.motion.positions has {} positions for {captures} captures; valid: one [drow, dcol] per capture",
+        positions.len()
+    )))
+}
+
 /// Why `--motion oracle` fails on a stack simulated from scene frames.
 fn scene_frames_have_no_oracle() -> Error {
     Error::param(
@@ -436,6 +489,7 @@ fn paper_oracle_field(stack: &CaptureStack) -> Result<MotionField> {
     })?;
     match &truth.motion {
         MotionTruth::Global { positions } => {
+            check_positions_count(positions, stack.captures())?;
             let off = truth.border_px.unwrap_or(0);
             oracle::real_mvf(off, off, positions, stack.rows(), stack.cols())
         }
@@ -494,6 +548,35 @@ mod tests {
     fn paper_setup(seed: u64) -> crate::simulate::Simulation {
         let cfg = SimConfig::paper_setup(SceneSpec::Chart(Chart::DeadLeaves), 60, 60, seed);
         simulate(&cfg, &NoProgress).unwrap()
+    }
+
+    /// A sidecar whose global truth motion does not give one position per
+    /// capture is refused by the oracle, with either estimator (blue used
+    /// to take the paper's interval field from it and return a degraded
+    /// image without a word).
+    #[test]
+    fn oracle_refuses_a_positions_count_that_is_not_the_captures() {
+        let sim = paper_setup(1);
+        let n = sim.stack.captures();
+        for count in [3, n - 1, n + 1] {
+            let mut stack = sim.stack.clone();
+            let truth = stack.meta_mut().truth.as_mut().unwrap();
+            truth.motion = MotionTruth::Global {
+                positions: (0..count).map(|k| [k as f64 * 0.25, 0.0]).collect(),
+            };
+            for estimator in [EstimatorKind::Blue, EstimatorKind::Paper] {
+                let opts = ReconstructOptions {
+                    motion: MotionMethod::Oracle,
+                    estimator,
+                };
+                let e = reconstruct(&stack, None, &opts, &NoProgress).unwrap_err();
+                let msg = e.to_string();
+                assert!(
+                    msg.contains(&format!("{count} positions for {n} captures")),
+                    "{estimator:?} {count}: {msg}"
+                );
+            }
+        }
     }
 
     /// Issue 3, section 2: the optimal tracked estimator against the paper's

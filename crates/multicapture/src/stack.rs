@@ -36,6 +36,23 @@ pub const FORMAT_NAME: &str = "multicapture-stack";
 pub const SATURATION_MARGIN_SIGMA: f64 = 4.0;
 /// The sidecar version this library writes and reads.
 pub const FORMAT_VERSION: u32 = 1;
+/// The most captures a stack may have: per-pixel read counts (`--kept`,
+/// the estimators' degrees of freedom) are 16-bit.
+pub const MAX_CAPTURES: usize = u16::MAX as usize;
+/// The largest magnitude, in electrons, of any charge a stack holds and of
+/// its read noise and full well; dark current is bounded by the same number
+/// of electrons per second. Real sensors stay below 1e8 electrons; the bound
+/// keeps every square and sum the estimators form finite and exact to far
+/// better than an electron in f64, so that an absurd value (a gain or read
+/// noise of 1e300, a value near the f32 maximum) is refused instead of
+/// giving an image of infinities or zeros.
+pub const MAX_ELECTRONS: f64 = 1e15;
+/// The range of `gain_e_per_dv` (electrons per DV) a sidecar may give: far
+/// beyond real conversion gains (about 0.01 to 1000), and narrow enough that
+/// every output in DV stays a normal f32 number.
+pub const GAIN_RANGE_E_PER_DV: (f64, f64) = (1e-9, 1e9);
+/// The longest capture a sidecar may give, seconds (a year).
+pub const MAX_TAU_S: f64 = 3.2e7;
 
 /// How the sensor was read.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -74,7 +91,7 @@ pub enum AdcRounding {
 
 /// The scene's motion as the simulator made it (see the module's sign convention).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "kind", rename_all = "lowercase")]
+#[serde(tag = "kind", rename_all = "lowercase", deny_unknown_fields)]
 pub enum MotionTruth {
     /// The whole scene shifts by `positions[k]` during capture `k + 1`.
     Global {
@@ -101,6 +118,7 @@ pub enum MotionTruth {
 
 /// Ground truth written by the simulator.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Truth {
     /// File name (relative to the sidecar) of the truth image: f32 `(rows, cols)`,
     /// the scene in scene levels at the first capture's position.
@@ -121,7 +139,12 @@ fn default_true() -> bool {
 }
 
 /// The sidecar (`NAME.json`) of a stack: what an estimator must know.
+///
+/// A field the format does not know is an error when the sidecar is read
+/// (a misspelt optional field, `adc_rouding`, would otherwise be ignored
+/// and its default used in silence).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct StackMeta {
     /// Always [`FORMAT_NAME`].
     pub format: String,
@@ -196,27 +219,44 @@ impl StackMeta {
                 format!("{} (valid: {FORMAT_VERSION})", self.version),
             ));
         }
-        if !(self.tau_s.is_finite() && self.tau_s > 0.0) {
-            return Err(Error::param(
-                "tau_s",
-                format!("{} (must be a positive number of seconds)", self.tau_s),
-            ));
-        }
-        if !(self.read_noise_e.is_finite() && self.read_noise_e >= 0.0) {
-            return Err(Error::param(
-                "read_noise_e",
-                format!("{} (must be >= 0 electrons)", self.read_noise_e),
-            ));
-        }
-        if !(self.gain_e_per_dv.is_finite() && self.gain_e_per_dv > 0.0) {
-            return Err(Error::param(
-                "gain_e_per_dv",
-                format!(
-                    "{} (must be a positive number of electrons per DV)",
-                    self.gain_e_per_dv
-                ),
-            ));
-        }
+        let in_range =
+            |name: &'static str, v: f64, lo: f64, lo_open: bool, hi: f64, valid: &str| {
+                let above = if lo_open { v > lo } else { v >= lo };
+                if v.is_finite() && above && v <= hi {
+                    Ok(())
+                } else {
+                    Err(Error::param(
+                        name,
+                        format!("{} (valid: {valid})", number(v)),
+                    ))
+                }
+            };
+        in_range(
+            "tau_s",
+            self.tau_s,
+            0.0,
+            true,
+            MAX_TAU_S,
+            &format!("a positive number of seconds, at most {MAX_TAU_S:e}"),
+        )?;
+        let electrons = format!("at most {MAX_ELECTRONS:e}");
+        in_range(
+            "read_noise_e",
+            self.read_noise_e,
+            0.0,
+            false,
+            MAX_ELECTRONS,
+            &format!(">= 0 electrons, {electrons}"),
+        )?;
+        let (g_lo, g_hi) = GAIN_RANGE_E_PER_DV;
+        in_range(
+            "gain_e_per_dv",
+            self.gain_e_per_dv,
+            g_lo,
+            false,
+            g_hi,
+            &format!("a positive number of electrons per DV, {g_lo:e} to {g_hi:e}"),
+        )?;
         if let Some(bits) = self.adc_bits
             && !(1..=32).contains(&bits)
         {
@@ -225,28 +265,33 @@ impl StackMeta {
                 format!("{bits} (valid: 1 to 32, or null)"),
             ));
         }
-        if let Some(fw) = self.full_well_e
-            && !(fw.is_finite() && fw > 0.0)
-        {
-            return Err(Error::param(
+        if let Some(fw) = self.full_well_e {
+            in_range(
                 "full_well_e",
-                format!("{fw} (must be a positive number of electrons, or null)"),
-            ));
+                fw,
+                0.0,
+                true,
+                MAX_ELECTRONS,
+                &format!("a positive number of electrons, {electrons}, or null"),
+            )?;
         }
-        if !(self.dark_current_e_per_s.is_finite() && self.dark_current_e_per_s >= 0.0) {
-            return Err(Error::param(
-                "dark_current_e_per_s",
-                format!("{} (must be >= 0)", self.dark_current_e_per_s),
-            ));
-        }
-        if let Some(t) = &self.truth
-            && !(t.electrons_per_level_per_capture.is_finite()
-                && t.electrons_per_level_per_capture > 0.0)
-        {
-            return Err(Error::param(
+        in_range(
+            "dark_current_e_per_s",
+            self.dark_current_e_per_s,
+            0.0,
+            false,
+            MAX_ELECTRONS,
+            &format!(">= 0 electrons per second, {electrons}"),
+        )?;
+        if let Some(t) = &self.truth {
+            in_range(
                 "truth.electrons_per_level_per_capture",
-                format!("{} (must be > 0)", t.electrons_per_level_per_capture),
-            ));
+                t.electrons_per_level_per_capture,
+                0.0,
+                true,
+                MAX_ELECTRONS,
+                &format!("> 0, {electrons}"),
+            )?;
         }
         Ok(())
     }
@@ -314,6 +359,71 @@ impl StackMeta {
     }
 }
 
+/// A number for a message: plain, or in exponent form where plain would be
+/// a long run of digits (`1e300`, `3.4e38`, `1e-12`).
+fn number(v: f64) -> String {
+    if v != 0.0 && v.is_finite() && !(1e-4..1e9).contains(&v.abs()) {
+        format!("{v:e}")
+    } else {
+        format!("{v}")
+    }
+}
+
+/// [`number`] for a stored f32 value, at f32 precision.
+fn number_f32(v: f32) -> String {
+    if v != 0.0 && v.is_finite() && !(1e-4..1e9).contains(&v.abs()) {
+        format!("{v:e}")
+    } else {
+        format!("{v}")
+    }
+}
+
+/// The value checks of [`CaptureStack::new`]; the first bad value is named
+/// with its (frame, row, col).
+fn check_values(data: ArrayView3<f32>, meta: &StackMeta) -> Result<()> {
+    let e_per_unit = meta.electrons_per_unit();
+    let max_stored = MAX_ELECTRONS / e_per_unit;
+    // The ADC's code range in stored units, widened by half a code.
+    let codes = meta.adc_bits.map(|bits| {
+        let top = ((1u64 << bits) - 1) as f64;
+        let lo = if meta.cds_applied { -top } else { 0.0 };
+        let dv_per_unit = e_per_unit / meta.gain_e_per_dv;
+        (top, (lo - 0.5) / dv_per_unit, (top + 0.5) / dv_per_unit)
+    });
+    let bad = data.indexed_iter().find(|&(_, &v)| {
+        let v = f64::from(v);
+        !v.is_finite() || v.abs() > max_stored || codes.is_some_and(|(_, lo, hi)| v < lo || v > hi)
+    });
+    let Some((idx, &v)) = bad else {
+        return Ok(());
+    };
+    let unit = match meta.units {
+        Units::Dv => "DV",
+        Units::Electrons => "electrons",
+    };
+    let msg = if !v.is_finite() {
+        format!("value {v} at (frame, row, col) = {idx:?}: every value must be finite")
+    } else if f64::from(v).abs() > max_stored {
+        format!(
+            "value {} {unit} at (frame, row, col) = {idx:?} is {} electrons; valid: at most {MAX_ELECTRONS:e} electrons in magnitude (check units and gain_e_per_dv)",
+            number_f32(v),
+            number(f64::from(v) * e_per_unit)
+        )
+    } else {
+        let (top, _, _) = codes.unwrap_or_default();
+        let bits = meta.adc_bits.unwrap_or_default();
+        let range = if meta.cds_applied {
+            format!("-{top} to {top} with cds_applied")
+        } else {
+            format!("0 to {top}")
+        };
+        format!(
+            "value {v} {unit} at (frame, row, col) = {idx:?} is not a code of the {bits}-bit ADC the sidecar gives (valid: {range}); if the values are not ADC codes, set adc_bits to null"
+        )
+    };
+    Err(Error::InvalidStack(msg))
+}
+
 /// A validated stack: `N + 1` frames (capture, row, col) and their sidecar.
 ///
 /// The frames are either owned ([`CaptureStack::new`], a `CaptureStack<'static>`)
@@ -327,9 +437,13 @@ pub struct CaptureStack<'a> {
 }
 
 impl CaptureStack<'static> {
-    /// Builds a stack that owns its frames, checking shape (at least 2
-    /// captures plus the reset read, at least 1x1 pixels), finite values and
-    /// the sidecar.
+    /// Builds a stack, checking the sidecar ([`StackMeta::validate`]), the
+    /// shape (the reset read plus 2 to [`MAX_CAPTURES`] captures, at least
+    /// 1x1 pixels) and every value: finite, at most [`MAX_ELECTRONS`] in
+    /// magnitude once in electrons, and, where the sidecar gives `adc_bits`,
+    /// a code the ADC can produce (0 to `2^adc_bits - 1`, or down to
+    /// `-(2^adc_bits - 1)` once the reset read is subtracted, to within half
+    /// a code).
     pub fn new(data: Array3<f32>, meta: StackMeta) -> Result<Self> {
         Self::checked(CowArray::from(data), meta)
     }
@@ -351,16 +465,18 @@ impl<'a> CaptureStack<'a> {
                 "{frames} frames: need the reset read plus at least 2 captures (shape (N+1, rows, cols) with N >= 2)"
             )));
         }
+        if frames - 1 > MAX_CAPTURES {
+            return Err(Error::InvalidStack(format!(
+                "{} captures; valid: 2 to {MAX_CAPTURES} (per-pixel read counts are 16-bit)",
+                frames - 1
+            )));
+        }
         if rows == 0 || cols == 0 {
             return Err(Error::InvalidStack(format!(
                 "frames are {rows}x{cols}: need at least one pixel"
             )));
         }
-        if let Some((idx, v)) = data.indexed_iter().find(|(_, v)| !v.is_finite()) {
-            return Err(Error::InvalidStack(format!(
-                "value {v} at (frame, row, col) = {idx:?}: every value must be finite"
-            )));
-        }
+        check_values(data.view(), &meta)?;
         Ok(CaptureStack { data, meta })
     }
 
@@ -549,6 +665,126 @@ mod tests {
         bad[[1, 2, 3]] = f32::NAN;
         let err = CaptureStack::from_view(bad.view(), owned.meta().clone()).unwrap_err();
         assert!(err.to_string().contains("(1, 2, 3)"), "{err}");
+    }
+
+    fn dv_meta(bits: Option<u32>, cds_applied: bool) -> StackMeta {
+        let mut m = StackMeta::electrons(ReadMode::Nondestructive, 0.01, 5.0);
+        m.units = Units::Dv;
+        m.gain_e_per_dv = 2.0;
+        m.adc_bits = bits;
+        m.cds_applied = cds_applied;
+        m
+    }
+
+    /// Values the arithmetic cannot hold, and codes the sidecar's ADC cannot
+    /// make, are refused with their position; codes at the ADC's edges and
+    /// negative differences after CDS are accepted.
+    #[test]
+    fn values_out_of_range_or_off_the_adc_are_refused() {
+        let data = |v: f32| {
+            let mut d = Array3::<f32>::from_elem((3, 2, 2), 10.0);
+            d[[2, 1, 0]] = v;
+            d
+        };
+        let e = CaptureStack::new(data(3.0e38), dv_meta(None, true)).unwrap_err();
+        let msg = e.to_string();
+        assert!(
+            msg.contains("3e38") && msg.contains("(2, 1, 0)") && msg.contains("1e15"),
+            "{msg}"
+        );
+        let e = CaptureStack::new(data(256.0), dv_meta(Some(8), true)).unwrap_err();
+        let msg = e.to_string();
+        assert!(
+            msg.contains("8-bit ADC") && msg.contains("255") && msg.contains("(2, 1, 0)"),
+            "{msg}"
+        );
+        let e = CaptureStack::new(data(-1.0), dv_meta(Some(8), false)).unwrap_err();
+        assert!(e.to_string().contains("0 to 255"), "{e}");
+        for (v, bits, cds) in [
+            (255.0, 8, true),
+            (-255.0, 8, true),
+            (0.0, 8, false),
+            (4095.0, 12, false),
+        ] {
+            assert!(
+                CaptureStack::new(data(v), dv_meta(Some(bits), cds)).is_ok(),
+                "{v} {bits} {cds}"
+            );
+        }
+        // In electrons the code is the value over the gain: 2 e-/DV, 8 bits.
+        let mut m = dv_meta(Some(8), false);
+        m.units = Units::Electrons;
+        assert!(CaptureStack::new(data(510.0), m.clone()).is_ok());
+        assert!(CaptureStack::new(data(514.0), m).is_err());
+    }
+
+    #[test]
+    fn more_captures_than_the_read_counts_hold_are_refused() {
+        let d = Array3::<f32>::zeros((MAX_CAPTURES + 2, 1, 1));
+        let e = CaptureStack::new(d, dv_meta(None, true)).unwrap_err();
+        assert!(
+            e.to_string().contains("65536 captures; valid: 2 to 65535"),
+            "{e}"
+        );
+        let d = Array3::<f32>::zeros((MAX_CAPTURES + 1, 1, 1));
+        assert!(CaptureStack::new(d, dv_meta(None, true)).is_ok());
+    }
+
+    /// Sidecar numbers that would make the arithmetic overflow or vanish
+    /// (the gain and read noise of 1e300) are refused.
+    #[test]
+    fn sidecar_numbers_out_of_range_are_refused() {
+        let ok = dv_meta(Some(8), true);
+        assert!(ok.validate().is_ok());
+        type Set = fn(&mut StackMeta);
+        let cases: [(&str, Set); 8] = [
+            ("gain_e_per_dv", |m| m.gain_e_per_dv = 1e300),
+            ("gain_e_per_dv", |m| m.gain_e_per_dv = 1e-300),
+            ("read_noise_e", |m| m.read_noise_e = 1e300),
+            ("full_well_e", |m| m.full_well_e = Some(1e300)),
+            ("dark_current_e_per_s", |m| m.dark_current_e_per_s = 1e300),
+            ("tau_s", |m| m.tau_s = 1e300),
+            ("tau_s", |m| m.tau_s = f64::MIN_POSITIVE * 0.0),
+            ("read_noise_e", |m| m.read_noise_e = f64::NAN),
+        ];
+        for (field, set) in cases {
+            let mut m = ok.clone();
+            set(&mut m);
+            let e = m.validate().unwrap_err().to_string();
+            assert!(e.contains(field) && e.contains("valid"), "{field}: {e}");
+        }
+        let mut m = ok.clone();
+        m.gain_e_per_dv = 1e300;
+        assert!(m.validate().unwrap_err().to_string().contains("1e300"));
+    }
+
+    /// A field the format does not know, at the top or in the truth, is an
+    /// error that lists the valid ones (a misspelt optional field used to be
+    /// ignored and its default used).
+    #[test]
+    fn unknown_sidecar_fields_are_refused() {
+        let mut v = serde_json::to_value(dv_meta(Some(8), true)).unwrap();
+        v["adc_rouding"] = serde_json::json!("floor");
+        let e = serde_json::from_value::<StackMeta>(v)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("adc_rouding") && e.contains("adc_rounding"),
+            "{e}"
+        );
+        let mut m = dv_meta(Some(8), true);
+        m.truth = Some(Truth {
+            image: "t.npy".into(),
+            electrons_per_level_per_capture: 1.0,
+            motion: MotionTruth::Global { positions: vec![] },
+            border_px: None,
+        });
+        let mut v = serde_json::to_value(&m).unwrap();
+        v["truth"]["border"] = serde_json::json!(3);
+        assert!(serde_json::from_value::<StackMeta>(v).is_err());
+        let mut v = serde_json::to_value(&m).unwrap();
+        v["truth"]["motion"]["position"] = serde_json::json!([]);
+        assert!(serde_json::from_value::<StackMeta>(v).is_err());
     }
 
     /// `row_wells_e` gives `pixel_increments_e`'s wells to the bit, in both

@@ -280,11 +280,10 @@ mod tests {
     }
 
     #[test]
+    #[ignore = "needs ../shared/reference"]
     fn tracks_and_averages_match_reference_exactly() {
         for name in reference::FOLDERS {
-            let Some(dir) = reference::folder(name) else {
-                return;
-            };
+            let dir = reference::folder(name);
             let q = reference::a3(&dir, "Q.npy");
             for (kind, field) in fields(&dir) {
                 let tracks = convert(&field);
@@ -309,10 +308,9 @@ mod tests {
     }
 
     #[test]
+    #[ignore = "needs ../shared/reference"]
     fn captures_dropped_by_the_oracle_tracks() {
-        let Some(dir) = reference::folder("cameraman_seed1") else {
-            return;
-        };
+        let dir = reference::folder("cameraman_seed1");
         let [_, (_, orc)] = fields(&dir);
         let tracks = convert(&orc);
         let q = reference::a3(&dir, "Q.npy");

@@ -68,7 +68,10 @@ pub fn run(args: &Args, dir: &Path, opts: &ReconstructOptions) -> Result<()> {
         }
         let started = Instant::now();
         match run_one(job, args.meta.as_deref(), opts, true) {
-            Ok(()) => {
+            Ok(warnings) => {
+                for w in warnings {
+                    eprintln!("warning: {}: {w}", job.stack.display());
+                }
                 done += 1;
                 if !args.quiet {
                     eprintln!(

@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use std::io::Write;
 
-use anyhow::{Context, Result};
+use anyhow::{Result, bail};
 use multicapture::io::{image_file, stack_file};
 use multicapture::metrics;
 
@@ -24,14 +24,20 @@ pub struct Args {
 /// Runs `evaluate`.
 pub fn run(args: Args) -> Result<()> {
     let mut out = std::io::stdout().lock();
+    let ext = args
+        .truth
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(str::to_ascii_lowercase);
+    if !matches!(ext.as_deref(), Some("json" | "npy")) {
+        bail!(
+            "--truth {}: give the simulated stack's NAME.json or NAME.npy",
+            args.truth.display()
+        );
+    }
     let image = image_file::read_image(&args.image)?;
     let loaded = stack_file::read_stack(&args.truth, None)?;
-    let truth = loaded.truth.with_context(|| {
-        format!(
-            "{}: the stack has no truth (only simulated stacks do)",
-            args.truth.display()
-        )
-    })?;
+    let truth = loaded.truth_image()?;
     let m = metrics::evaluate(
         image.view(),
         truth.view(),

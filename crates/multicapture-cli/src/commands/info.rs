@@ -5,7 +5,6 @@ use std::path::PathBuf;
 use std::io::Write;
 
 use anyhow::Result;
-use multicapture::io::stack_file;
 
 /// Flags of `info`.
 #[derive(clap::Args)]
@@ -21,7 +20,7 @@ pub struct Args {
 /// Runs `info`.
 pub fn run(args: Args) -> Result<()> {
     let mut out = std::io::stdout().lock();
-    let loaded = stack_file::read_stack(&args.stack, args.meta.as_deref())?;
+    let loaded = super::read_stack_with_meta(&args.stack, args.meta.as_deref())?;
     let stack = &loaded.stack;
     let (frames, rows, cols) = stack.data().dim();
     writeln!(
@@ -34,6 +33,8 @@ pub fn run(args: Args) -> Result<()> {
     if let Some(t) = &loaded.truth {
         let (tr, tc) = t.dim();
         writeln!(out, "truth image: {tr}x{tc}")?;
+    } else if let Some(p) = &loaded.missing_truth_image {
+        writeln!(out, "truth image: {} (missing)", p.display())?;
     }
     let unit = match stack.meta().units {
         multicapture::Units::Dv => "DV",
@@ -68,5 +69,6 @@ pub fn run(args: Args) -> Result<()> {
             var.sqrt()
         )?;
     }
+    super::print_warnings(&loaded.warnings());
     Ok(())
 }

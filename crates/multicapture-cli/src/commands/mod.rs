@@ -7,3 +7,28 @@ pub mod info;
 pub mod reconstruct;
 pub mod reproduce;
 pub mod simulate;
+
+use std::path::Path;
+
+use multicapture::io::stack_file::{self, LoadedStack};
+
+/// Reads a stack for a command that takes `--meta`: a sidecar missing beside
+/// the data gets the hint to pass one. What the stack was read without (a
+/// truth file the sidecar names that does not exist) is in
+/// [`LoadedStack::warnings`], for the command to print once it has
+/// succeeded (a failed command prints one line).
+pub fn read_stack_with_meta(stack: &Path, meta: Option<&Path>) -> anyhow::Result<LoadedStack> {
+    stack_file::read_stack(stack, meta).map_err(|e| match e {
+        multicapture::Error::MissingSidecar { .. } => {
+            anyhow::anyhow!("{e}, or pass --meta FILE.json")
+        }
+        other => other.into(),
+    })
+}
+
+/// Prints each warning as a `warning: ` line on stderr.
+pub fn print_warnings(warnings: &[String]) {
+    for w in warnings {
+        eprintln!("warning: {w}");
+    }
+}

@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, anyhow, bail};
-use multicapture::io::{image_file, stack_file};
+use multicapture::io::image_file;
 use multicapture::pipeline::{self, EstimatorKind, MotionMethod, ReconstructOptions};
 
 use super::batch;
@@ -124,9 +124,23 @@ pub fn run(args: Args) -> Result<()> {
         motion_field: args.motion_field.clone(),
         preview: args.preview.clone(),
     };
-    run_one(&job, args.meta.as_deref(), &opts, args.quiet)?;
+    let warnings = run_one(&job, args.meta.as_deref(), &opts, args.quiet)?;
+    super::print_warnings(&warnings);
     if !args.quiet {
-        eprintln!("wrote {}", job.out.display());
+        let outputs = [
+            Some(&job.out),
+            job.variance.as_ref(),
+            job.chi2.as_ref(),
+            job.kept.as_ref(),
+            job.motion_field.as_ref(),
+            job.preview.as_ref(),
+        ];
+        let names: Vec<String> = outputs
+            .into_iter()
+            .flatten()
+            .map(|p| p.display().to_string())
+            .collect();
+        eprintln!("wrote {}", names.join(", "));
     }
     Ok(())
 }
@@ -150,13 +164,15 @@ pub struct Job {
 }
 
 /// Checks one job's paths, reconstructs and writes its outputs (all of them
-/// or none).
+/// or none). Returns the warnings for the caller to print once it has
+/// succeeded (a truth file the sidecar names that does not exist, pixels
+/// with no unsaturated read).
 pub fn run_one(
     job: &Job,
     meta: Option<&Path>,
     opts: &ReconstructOptions,
     quiet: bool,
-) -> Result<()> {
+) -> Result<Vec<String>> {
     let estimator = opts.estimator;
     require_ext("--out", &job.out, &["exr", "tif", "tiff", "npy", "png"])?;
     let npy_outputs = [
@@ -194,7 +210,16 @@ pub fn run_one(
         }
     }
 
-    let loaded = stack_file::read_stack(&job.stack, meta)?;
+    let loaded = super::read_stack_with_meta(&job.stack, meta)?;
+    if opts.motion == MotionMethod::Oracle
+        && estimator == EstimatorKind::Blue
+        && let Some(p) = &loaded.missing_motion_field
+    {
+        bail!(
+            "--motion oracle: the sidecar's truth.motion.file names {}, which does not exist",
+            p.display()
+        );
+    }
     let progress = TerminalProgress::new(quiet);
     let out = pipeline::reconstruct(
         &loaded.stack,
@@ -203,6 +228,25 @@ pub fn run_one(
         &progress,
     )?;
     let rec = &out.reconstruction;
+    let blind = rec.kept_reads.iter().filter(|&&k| k == 0).count();
+    if blind == rec.kept_reads.len() {
+        bail!(
+            "{}: no pixel has an unsaturated read (every pixel is at or above the saturation level, {} electrons, from its first capture); nothing to estimate",
+            job.stack.display(),
+            loaded
+                .stack
+                .meta()
+                .saturation_e()
+                .map_or_else(|| "none".to_string(), |e| format!("{e}"))
+        );
+    }
+    let mut warnings = loaded.warnings();
+    if blind > 0 {
+        warnings.push(format!(
+            "{blind} of {} pixels have no unsaturated read (saturated from their first capture): their values are not estimates (--kept shows 0 reads there, --variance inf)",
+            rec.kept_reads.len()
+        ));
+    }
 
     if job.variance.is_some() && rec.variance_dv2.is_none() {
         bail!(
@@ -236,7 +280,7 @@ pub fn run_one(
             std::fs::rename(&staged, p).with_context(|| format!("{}", p.display()))?;
         }
     }
-    Ok(())
+    Ok(warnings)
 }
 
 /// Where an output is written before it is renamed to `target`: a hidden

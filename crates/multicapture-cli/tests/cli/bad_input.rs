@@ -176,10 +176,15 @@ fn sidecar_missing_or_inconsistent() {
         &["evaluate", "s.truth.npy", "--truth", "small.json"],
         &["small.truth.npy", "20x24"],
     );
-    // A truth image that is missing.
+    // A truth image that is missing only fails what needs it
+    // (`guards::a_missing_truth_file_fails_only_what_needs_it`).
     m["truth"]["image"] = json!("gone.truth.npy");
     write_json(&d.join("small.json"), &m);
-    both_refuse(d, "small", &["gone.truth.npy", "No such file"]);
+    fails(
+        d,
+        &["evaluate", "s.truth.npy", "--truth", "small.json"],
+        &["small.json", "gone.truth.npy", "does not exist"],
+    );
 }
 
 #[test]
@@ -209,12 +214,15 @@ fn simulate_refuses_bad_parameters() {
     sim(&["--adc-gain", "lots"], &["--adc-gain", "auto"]);
     sim(&["--read-noise", "-5"], &["read"]);
     sim(&["--qe", "1.5"], &["qe"]);
-    sim(&["--captures", "1"], &["captures", "2 or more"]);
+    sim(&["--captures", "1"], &["captures", "2 to 65535"]);
     // Absurd sizes are refused at once, not after minutes or an abort.
-    sim(&["--captures", "1000000000000"], &["captures", "memory"]);
+    sim(
+        &["--captures", "1000000000000"],
+        &["captures", "2 to 65535"],
+    );
     sim(
         &["--captures", "18446744073709551615"],
-        &["captures", "memory"],
+        &["captures", "2 to 65535"],
     );
     sim(
         &["--captures", "2", "--substeps", "18446744073709551615"],

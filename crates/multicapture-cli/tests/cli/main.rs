@@ -8,6 +8,7 @@
 
 mod bad_input;
 mod batch;
+mod guards;
 mod happy;
 mod help;
 mod inputs;

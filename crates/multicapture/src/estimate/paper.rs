@@ -341,11 +341,10 @@ mod tests {
     }
 
     #[test]
+    #[ignore = "needs ../shared/reference"]
     fn images_and_table1_match_reference() {
         for name in reference::FOLDERS {
-            let Some(dir) = reference::folder(name) else {
-                return;
-            };
+            let dir = reference::folder(name);
             let q = reference::a3(&dir, "Q.npy");
             let tau = reference::param(&dir, "dExpTime");
             let sigma = reference::param(&dir, "std_v");

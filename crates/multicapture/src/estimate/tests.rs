@@ -634,10 +634,11 @@ fn names_parse_and_errors() {
     );
     let err = PixelEstimator::parse("optimal").unwrap_err().to_string();
     assert!(err.contains("first, last, liu, blue"), "{err}");
+    // More captures than the u16 read counts hold: no such stack can be
+    // built (`stack::MAX_CAPTURES`), so no estimator meets one.
     let big = ndarray::Array3::<f32>::zeros((usize::from(u16::MAX) + 2, 1, 1));
-    let stack = CaptureStack::new(big, meta_nd()).unwrap();
     assert!(matches!(
-        reconstruct_pixels(&stack, PixelEstimator::Blue, &NoProgress),
+        CaptureStack::new(big, meta_nd()),
         Err(Error::InvalidStack(_))
     ));
 }

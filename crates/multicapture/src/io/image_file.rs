@@ -10,7 +10,7 @@
 //! Array axis order is (row, col) for images; `.npy` files are C order.
 
 use std::fs::File;
-use std::io::{BufReader, Cursor, Read, Seek, Write};
+use std::io::{BufReader, Read, Seek, Write};
 use std::path::Path;
 
 use ndarray::{Array2, ArrayBase, ArrayD, ArrayView2, Data, Dimension};
@@ -31,40 +31,180 @@ pub(crate) fn extension(path: &Path) -> String {
 
 // ---------------------------------------------------------------- npy ----
 
+/// The longest `.npy` header we read, bytes. numpy writes headers of 64 to a
+/// few hundred bytes and itself refuses more than 10000 by default.
+const MAX_NPY_HEADER_BYTES: usize = 1 << 16;
+
+/// The deepest nesting of brackets we let the header's parser see (a header
+/// is a flat dict with one tuple; the parser recurses per level).
+const MAX_NPY_HEADER_NESTING: usize = 16;
+
+/// The header of a `.npy` file and where its data starts, read without
+/// trusting any length it declares: the header must fit in the file and in
+/// [`MAX_NPY_HEADER_BYTES`], and be shallow enough to parse safely.
+fn read_npy_header(
+    path: &Path,
+    file: &mut File,
+    file_len: u64,
+) -> Result<(ndarray_npy::npy::header::Header, u64)> {
+    let bad = |msg: String| Error::format(path, format!("not a valid .npy file: {msg}"));
+    let mut prefix = [0u8; 12];
+    let got = read_up_to(file, &mut prefix).map_err(|e| Error::io(path, e))?;
+    if got < 10 || &prefix[..6] != b"\x93NUMPY" {
+        return Err(bad("it does not start with the .npy magic string".into()));
+    }
+    let (len_bytes, header_len) = match prefix[6] {
+        1 => (2, usize::from(u16::from_le_bytes([prefix[8], prefix[9]]))),
+        2 | 3 if got == 12 => (
+            4,
+            u32::from_le_bytes([prefix[8], prefix[9], prefix[10], prefix[11]]) as usize,
+        ),
+        major => {
+            return Err(bad(format!(
+                "version {major}.{} is not 1, 2 or 3",
+                prefix[7]
+            )));
+        }
+    };
+    let data_start = (8 + len_bytes + header_len) as u64;
+    if data_start > file_len {
+        return Err(bad(format!(
+            "the header declares {header_len} bytes but the file has {file_len} bytes in all"
+        )));
+    }
+    if header_len > MAX_NPY_HEADER_BYTES {
+        return Err(bad(format!(
+            "a header of {header_len} bytes; valid: at most {MAX_NPY_HEADER_BYTES}"
+        )));
+    }
+    let mut bytes = prefix[..8 + len_bytes].to_vec();
+    bytes.resize(8 + len_bytes + header_len, 0);
+    file.seek(std::io::SeekFrom::Start((8 + len_bytes) as u64))
+        .and_then(|_| file.read_exact(&mut bytes[8 + len_bytes..]))
+        .map_err(|e| Error::io(path, e))?;
+    let mut depth = 0usize;
+    for &b in &bytes[8 + len_bytes..] {
+        match b {
+            b'(' | b'[' | b'{' => depth += 1,
+            b')' | b']' | b'}' => depth = depth.saturating_sub(1),
+            _ => {}
+        }
+        if depth > MAX_NPY_HEADER_NESTING {
+            return Err(bad(format!(
+                "the header nests brackets deeper than {MAX_NPY_HEADER_NESTING}"
+            )));
+        }
+    }
+    let header = ndarray_npy::npy::header::Header::from_reader(&mut bytes.as_slice())
+        .map_err(|e| bad(e.to_string()))?;
+    Ok((header, data_start))
+}
+
+/// Reads into `buf` until it is full or the reader ends; returns the count.
+fn read_up_to(r: &mut impl Read, buf: &mut [u8]) -> std::io::Result<usize> {
+    let mut got = 0;
+    while got < buf.len() {
+        match r.read(&mut buf[got..]) {
+            Ok(0) => break,
+            Ok(n) => got += n,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(e),
+        }
+    }
+    Ok(got)
+}
+
+/// The size in bytes of one element of a `.npy` dtype we read (float32,
+/// float64, uint16, uint8 in either byte order), or `None` for any other.
+fn npy_item_bytes(descr: &str) -> Option<usize> {
+    match descr.trim_matches(|c| c == '\'' || c == '"') {
+        "<f4" | ">f4" | "=f4" => Some(4),
+        "<f8" | ">f8" | "=f8" => Some(8),
+        "<u2" | ">u2" | "=u2" => Some(2),
+        "|u1" | "<u1" | ">u1" | "=u1" => Some(1),
+        _ => None,
+    }
+}
+
 /// Reads a `.npy` file of any shape whose dtype is float32, float64, uint16
 /// or uint8 (either byte order), converting to f32 (float64 is rounded to
 /// the nearest f32; the integer types convert exactly). The project's own
 /// formats are float32 and uint16; the others are accepted for convenience.
+///
+/// Nothing the header declares is trusted before it is checked: the data it
+/// declares must be in the file, and the array (with the copy a conversion
+/// needs) must fit in the memory limit ([`crate::limits`]); both are
+/// checked before anything of that size is allocated.
 pub fn read_npy_f32(path: &Path) -> Result<ArrayD<f32>> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    let header = ndarray_npy::npy::header::Header::from_reader(&mut bytes.as_slice())
-        .map_err(|e| Error::format(path, format!("not a valid .npy file: {e}")))?;
+    let mut file = File::open(path).map_err(|e| Error::io(path, e))?;
+    let file_len = file.metadata().map_err(|e| Error::io(path, e))?.len();
+    let (header, data_start) = read_npy_header(path, &mut file, file_len)?;
     let descr = header.type_descriptor.to_string();
-    let npy_err = |e: ndarray_npy::ReadNpyError| Error::format(path, format!("bad .npy data: {e}"));
-    let is_wrong_type =
-        |e: &ndarray_npy::ReadNpyError| matches!(e, ndarray_npy::ReadNpyError::WrongDescriptor(_));
-    match ArrayD::<f32>::read_npy(Cursor::new(&bytes)) {
-        Ok(a) => return Ok(a),
-        Err(e) if !is_wrong_type(&e) => return Err(npy_err(e)),
-        Err(_) => {}
-    }
-    match ArrayD::<f64>::read_npy(Cursor::new(&bytes)) {
-        Ok(a) => return Ok(a.mapv(|v| v as f32)),
-        Err(e) if !is_wrong_type(&e) => return Err(npy_err(e)),
-        Err(_) => {}
-    }
-    match ArrayD::<u16>::read_npy(Cursor::new(&bytes)) {
-        Ok(a) => return Ok(a.mapv(f32::from)),
-        Err(e) if !is_wrong_type(&e) => return Err(npy_err(e)),
-        Err(_) => {}
-    }
-    match ArrayD::<u8>::read_npy(Cursor::new(&bytes)) {
-        Ok(a) => Ok(a.mapv(f32::from)),
-        Err(e) if !is_wrong_type(&e) => Err(npy_err(e)),
-        Err(_) => Err(Error::format(
+    let item = npy_item_bytes(&descr).ok_or_else(|| {
+        Error::format(
             path,
             format!("dtype {descr} is not supported; valid: float32, float64, uint16, uint8"),
-        )),
+        )
+    })?;
+    let shape = &header.shape;
+    let shape_text = format!(
+        "({})",
+        shape
+            .iter()
+            .map(usize::to_string)
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+    // ndarray needs the product of the non-zero axis lengths, in bytes, to
+    // fit in an isize even where a zero axis makes the array empty.
+    let nonzero: Vec<usize> = shape.iter().copied().filter(|&d| d != 0).collect();
+    if crate::limits::array_bytes(&nonzero, 4.max(item)).is_none_or(|b| b > isize::MAX as u128) {
+        return Err(Error::format(
+            path,
+            format!(
+                "the header declares shape {shape_text}, which no array can have (its axis lengths multiply past the address space)"
+            ),
+        ));
+    }
+    let data_bytes = crate::limits::array_bytes(shape, item);
+    let in_file = u128::from(file_len - data_start);
+    if data_bytes.is_none_or(|b| b > in_file) {
+        return Err(Error::format(
+            path,
+            format!(
+                "the header declares shape {shape_text} of {descr}, {} of data, but the file holds {} after its header (truncated or not a .npy file)",
+                data_bytes.map_or_else(
+                    || "more than 2^128 bytes".into(),
+                    crate::limits::format_size
+                ),
+                crate::limits::format_size(in_file)
+            ),
+        ));
+    }
+    // The f32 array, the source array where it is converted, and a copy
+    // where a Fortran-order array is made C order.
+    let f32_bytes = crate::limits::array_bytes(shape, 4);
+    let copies = 1 + u128::from(item != 4) + u128::from(header.layout.is_fortran());
+    let needed = f32_bytes.and_then(|b| b.checked_mul(copies));
+    crate::limits::check_memory(
+        format!("{}: an array of shape {shape_text}", path.display()),
+        needed,
+    )?;
+    file.seek(std::io::SeekFrom::Start(0))
+        .map_err(|e| Error::io(path, e))?;
+    let reader = BufReader::new(file);
+    let npy_err = |e: ndarray_npy::ReadNpyError| Error::format(path, format!("bad .npy data: {e}"));
+    match item {
+        4 => ArrayD::<f32>::read_npy(reader).map_err(npy_err),
+        8 => Ok(ArrayD::<f64>::read_npy(reader)
+            .map_err(npy_err)?
+            .mapv(|v| v as f32)),
+        2 => Ok(ArrayD::<u16>::read_npy(reader)
+            .map_err(npy_err)?
+            .mapv(f32::from)),
+        _ => Ok(ArrayD::<u8>::read_npy(reader)
+            .map_err(npy_err)?
+            .mapv(f32::from)),
     }
 }
 
@@ -153,12 +293,31 @@ fn image_err(path: &Path, e: image::ImageError) -> Error {
     }
 }
 
+/// A PNG reader whose allocation limit is the memory limit in force.
+fn png_reader(path: &Path) -> Result<image::ImageReader<BufReader<File>>> {
+    let file = File::open(path).map_err(|e| Error::io(path, e))?;
+    let mut reader = image::ImageReader::with_format(BufReader::new(file), image::ImageFormat::Png);
+    let mut limits = image::Limits::default();
+    limits.max_alloc = Some(crate::limits::max_memory_bytes()?);
+    reader.limits(limits);
+    Ok(reader)
+}
+
+/// The `(width, height)` a PNG declares, from its header alone.
+pub(crate) fn png_dimensions(path: &Path) -> Result<(u32, u32)> {
+    png_reader(path)?
+        .into_dimensions()
+        .map_err(|e| image_err(path, e))
+}
+
 /// Decodes an 8- or 16-bit grayscale PNG to f32 code values (0..255 or 0..65535).
 pub(crate) fn read_png(path: &Path) -> Result<Array2<f32>> {
-    let file = File::open(path).map_err(|e| Error::io(path, e))?;
-    let img = image::ImageReader::with_format(BufReader::new(file), image::ImageFormat::Png)
-        .decode()
-        .map_err(|e| image_err(path, e))?;
+    let (w, h) = png_dimensions(path)?;
+    crate::limits::check_memory(
+        format!("{}: a PNG of {w}x{h} pixels", path.display()),
+        crate::limits::array_bytes(&[w as usize, h as usize], 2 + 4),
+    )?;
+    let img = png_reader(path)?.decode().map_err(|e| image_err(path, e))?;
     let (w, h) = (img.width() as usize, img.height() as usize);
     let values: Vec<f32> = match img {
         image::DynamicImage::ImageLuma8(b) => b.into_raw().into_iter().map(f32::from).collect(),
@@ -249,17 +408,56 @@ pub(crate) fn read_tiff_pages(path: &Path) -> Result<Vec<Array2<f32>>> {
     read_tiff_up_to(path, usize::MAX)
 }
 
-/// Decodes the first `max_pages` pages (at least one) of a TIFF.
+/// The most pages a TIFF stack may have: the reset read plus
+/// [`crate::stack::MAX_CAPTURES`] reads.
+const MAX_TIFF_PAGES: usize = crate::stack::MAX_CAPTURES + 1;
+
+/// A TIFF decoder whose own buffer limit is the memory limit in force (its
+/// default, 256 MB, would refuse large real frames).
+pub(crate) fn tiff_decoder<R: Read + Seek>(
+    path: &Path,
+    reader: R,
+) -> Result<tiff::decoder::Decoder<R>> {
+    let limit = crate::limits::max_memory_bytes()?;
+    let mut limits = tiff::decoder::Limits::default();
+    limits.decoding_buffer_size = usize::try_from(limit).unwrap_or(usize::MAX);
+    Ok(tiff::decoder::Decoder::new(reader)
+        .map_err(|e| tiff_err(path, e))?
+        .with_limits(limits))
+}
+
+/// Decodes the first `max_pages` pages (at least one) of a TIFF. Before each
+/// page is decoded, the pages so far and this one (as f32, twice: the pages
+/// and the stack built from them) are checked against the memory limit.
 fn read_tiff_up_to(path: &Path, max_pages: usize) -> Result<Vec<Array2<f32>>> {
     let file = File::open(path).map_err(|e| Error::io(path, e))?;
-    let mut dec =
-        tiff::decoder::Decoder::new(BufReader::new(file)).map_err(|e| tiff_err(path, e))?;
-    let mut pages = Vec::new();
+    let mut dec = tiff_decoder(path, BufReader::new(file))?;
+    let mut pages: Vec<Array2<f32>> = Vec::new();
+    let mut total_px: u128 = 0;
     loop {
         let page = pages.len();
+        let (w, h) = dec.dimensions().map_err(|e| tiff_err(path, e))?;
+        total_px += u128::from(w) * u128::from(h);
+        crate::limits::check_memory(
+            format!(
+                "{}: {} TIFF pages up to a page of {w}x{h}",
+                path.display(),
+                page + 1
+            ),
+            total_px.checked_mul(8),
+        )?;
         pages.push(read_tiff_page(path, page, &mut dec)?);
         if !dec.more_images() || pages.len() >= max_pages {
             break;
+        }
+        if pages.len() >= MAX_TIFF_PAGES {
+            return Err(Error::format(
+                path,
+                format!(
+                    "more than {MAX_TIFF_PAGES} pages; valid: the reset read plus at most {} captures",
+                    crate::stack::MAX_CAPTURES
+                ),
+            ));
         }
         dec.next_image().map_err(|e| tiff_err(path, e))?;
     }
@@ -314,8 +512,31 @@ fn exr_err(path: &Path, e: exr::error::Error) -> Error {
 }
 
 /// Reads an OpenEXR image: the channel named `Y`, or the only channel.
+/// The header is read first, and every layer and channel it declares (as
+/// f32) is checked against the memory limit before any pixel is read.
 fn read_exr(path: &Path) -> Result<Array2<f32>> {
     use exr::prelude::*;
+    let file = File::open(path).map_err(|e| crate::Error::io(path, e))?;
+    let meta = exr::meta::MetaData::read_from_buffered(BufReader::new(file), false)
+        .map_err(|e| exr_err(path, e))?;
+    let mut samples: u128 = 0;
+    for header in meta.headers.iter() {
+        let size = header.layer_size;
+        let channels = header.channels.list.len() as u128;
+        samples = samples.saturating_add(
+            (size.width() as u128)
+                .saturating_mul(size.height() as u128)
+                .saturating_mul(channels),
+        );
+    }
+    crate::limits::check_memory(
+        format!(
+            "{}: an EXR of {} layers",
+            path.display(),
+            meta.headers.len()
+        ),
+        samples.checked_mul(8),
+    )?;
     let file = File::open(path).map_err(|e| crate::Error::io(path, e))?;
     let img = read()
         .no_deep_data()
@@ -602,6 +823,113 @@ mod tests {
         );
     }
 
+    /// An `.npy` header of `dict` (version 1 or 2), then `data` bytes.
+    fn npy_with_header(version: u8, dict: &str, data: &[u8]) -> Vec<u8> {
+        let prefix = if version == 1 { 10 } else { 12 };
+        let pad = (64 - (prefix + dict.len() + 1) % 64) % 64;
+        let header = format!("{dict}{}\n", " ".repeat(pad));
+        let mut out = b"\x93NUMPY".to_vec();
+        out.extend([version, 0]);
+        if version == 1 {
+            out.extend((header.len() as u16).to_le_bytes());
+        } else {
+            out.extend((header.len() as u32).to_le_bytes());
+        }
+        out.extend(header.as_bytes());
+        out.extend(data);
+        out
+    }
+
+    /// The issue's case: a 1 KB file whose header declares 680 GB. Before
+    /// the check, reading it aborted the process (`memory allocation of
+    /// 680000000000 bytes failed`); now it is an error before anything of
+    /// that size is allocated. Also a header length past the file's end, an
+    /// overflowing shape and a header nested too deep for its parser.
+    #[test]
+    fn declared_sizes_are_checked_before_allocating() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("huge.npy");
+        let dict = "{'descr': '<f4', 'fortran_order': False, 'shape': (17, 100000, 100000), }";
+        std::fs::write(&p, npy_with_header(1, dict, &[0; 900])).unwrap();
+        let msg = read_npy_f32(&p).unwrap_err().to_string();
+        assert!(
+            msg.contains("huge.npy")
+                && msg.contains("(17, 100000, 100000)")
+                && msg.contains("633.3 GiB")
+                && msg.contains("900 bytes"),
+            "{msg}"
+        );
+        assert!(read_image(&p).is_err());
+
+        let dict = "{'descr': '<f8', 'fortran_order': False, 'shape': (18446744073709551615, 18446744073709551615, 18446744073709551615), }";
+        std::fs::write(&p, npy_with_header(1, dict, &[0; 64])).unwrap();
+        assert!(
+            read_npy_f32(&p)
+                .unwrap_err()
+                .to_string()
+                .contains("no array can have")
+        );
+        // An empty array whose other axes overflow (found by the fuzzer:
+        // ndarray-npy panicked on it).
+        let dict =
+            "{'descr': '<u2', 'fortran_order': True, 'shape': (3, 3, 0, 18446744073709551615), }";
+        std::fs::write(&p, npy_with_header(1, dict, &[])).unwrap();
+        assert!(
+            read_npy_f32(&p)
+                .unwrap_err()
+                .to_string()
+                .contains("no array can have")
+        );
+
+        let mut lying = npy_with_header(
+            2,
+            "{'descr': '<f4', 'fortran_order': False, 'shape': (2,), }",
+            &[0; 8],
+        );
+        lying[8..12].copy_from_slice(&0xffff_fff0u32.to_le_bytes());
+        std::fs::write(&p, lying).unwrap();
+        let msg = read_npy_f32(&p).unwrap_err().to_string();
+        assert!(
+            msg.contains("4294967280 bytes") && msg.contains("not a valid .npy"),
+            "{msg}"
+        );
+
+        let deep = format!(
+            "{{'descr': '<f4', 'fortran_order': False, 'shape': {}}}",
+            "(".repeat(5000)
+        );
+        std::fs::write(&p, npy_with_header(1, &deep[..deep.len().min(60000)], &[])).unwrap();
+        assert!(read_npy_f32(&p).unwrap_err().to_string().contains("nests"));
+
+        // An honest header reads, in either version.
+        let dict = "{'descr': '<f4', 'fortran_order': False, 'shape': (1, 2), }";
+        for version in [1, 2] {
+            let data: Vec<u8> = [1.5f32, -2.0]
+                .iter()
+                .flat_map(|v| v.to_le_bytes())
+                .collect();
+            std::fs::write(&p, npy_with_header(version, dict, &data)).unwrap();
+            assert_eq!(read_image(&p).unwrap(), array![[1.5f32, -2.0]]);
+        }
+    }
+
+    /// A Fortran-order array reads in C order like numpy would give it.
+    #[test]
+    fn fortran_order_npy_reads_in_c_order() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("f.npy");
+        let dict = "{'descr': '<f4', 'fortran_order': True, 'shape': (2, 3), }";
+        let data: Vec<u8> = [1f32, 4., 2., 5., 3., 6.]
+            .iter()
+            .flat_map(|v| v.to_le_bytes())
+            .collect();
+        std::fs::write(&p, npy_with_header(1, dict, &data)).unwrap();
+        assert_eq!(
+            read_image(&p).unwrap(),
+            array![[1f32, 2., 3.], [4., 5., 6.]]
+        );
+    }
+
     #[test]
     fn npy_writers_round_trip() {
         use ndarray_npy::read_npy;
@@ -621,13 +949,9 @@ mod tests {
     }
 
     #[test]
+    #[ignore = "needs ../shared/data"]
     fn reads_the_shared_8_bit_images() {
-        let data = concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/data");
-        let data = Path::new(data);
-        if !data.is_dir() {
-            eprintln!("skipping: {} not found", data.display());
-            return;
-        }
+        let data = crate::shared_data::path("data");
         // data/SOURCES.md: 256x256, mean 118.7245, I(1,1) = 156, min 7, max 253.
         let png = read_image(&data.join("cameraman.png")).unwrap();
         let tif = read_image(&data.join("cameraman.tif")).unwrap();

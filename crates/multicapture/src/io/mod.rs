@@ -21,6 +21,38 @@ pub mod image_file;
 pub mod stack_file;
 
 use std::cmp::Ordering;
+use std::io::Read;
+use std::path::Path;
+
+use crate::error::{Error, Result};
+
+/// Reads a whole file of at most `max_bytes` (`what` names the kind of file
+/// for the message). A longer file, or one that never ends (a device such as
+/// `/dev/zero`, whose length the file system does not know), is an error
+/// once `max_bytes` are read, not an endless read.
+pub fn read_capped(path: &Path, max_bytes: u64, what: &str) -> Result<Vec<u8>> {
+    let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    let mut bytes = Vec::new();
+    file.take(max_bytes.saturating_add(1))
+        .read_to_end(&mut bytes)
+        .map_err(|e| Error::io(path, e))?;
+    if bytes.len() as u64 > max_bytes {
+        return Err(Error::format(
+            path,
+            format!(
+                "longer than {} bytes; valid: {what} of at most that size",
+                max_bytes
+            ),
+        ));
+    }
+    Ok(bytes)
+}
+
+/// [`read_capped`] as UTF-8 text.
+pub fn read_capped_text(path: &Path, max_bytes: u64, what: &str) -> Result<String> {
+    String::from_utf8(read_capped(path, max_bytes, what)?)
+        .map_err(|_| Error::format(path, format!("not UTF-8 text; valid: {what} in UTF-8")))
+}
 
 /// Compares two file names in "natural" order: runs of ASCII digits compare
 /// by their numeric value, everything else character by character, so

@@ -33,7 +33,9 @@ use ndarray::{Array2, Array3, Array4, Axis, Ix2, Ix4};
 use rayon::prelude::*;
 
 use super::atomic::{StagedFile, stage};
-use super::image_file::{extension, read_npy_f32_dim, read_png, read_tiff_pages};
+use super::image_file::{
+    extension, png_dimensions, read_npy_f32_dim, read_png, read_tiff_pages, tiff_decoder,
+};
 use crate::error::{Error, Result};
 use crate::stack::{CaptureStack, FORMAT_NAME, FORMAT_VERSION, MotionTruth, StackMeta};
 
@@ -49,6 +51,56 @@ pub struct LoadedStack {
     pub motion_field: Option<Array4<f32>>,
     /// The sidecar that was read.
     pub sidecar_path: Option<PathBuf>,
+    /// The truth image the sidecar names, where that file does not exist.
+    /// Only commands that use the truth fail on it ([`LoadedStack::truth_image`]);
+    /// the others read the stack as it is ([`LoadedStack::warnings`]).
+    pub missing_truth_image: Option<PathBuf>,
+    /// The dense motion truth the sidecar names, where that file does not
+    /// exist (see [`LoadedStack::missing_truth_image`]).
+    pub missing_motion_field: Option<PathBuf>,
+}
+
+impl LoadedStack {
+    /// The truth image, or an error that says why there is none: the
+    /// sidecar names a file that does not exist, or the stack has no truth
+    /// (only simulated stacks do).
+    pub fn truth_image(&self) -> Result<&Array2<f32>> {
+        if let Some(t) = &self.truth {
+            return Ok(t);
+        }
+        let sidecar = self.sidecar_path.clone().unwrap_or_default();
+        Err(match &self.missing_truth_image {
+            Some(p) => Error::format(
+                &sidecar,
+                format!("truth.image names {}, which does not exist", p.display()),
+            ),
+            None => Error::format(
+                &sidecar,
+                "the stack has no truth (only simulated stacks do)",
+            ),
+        })
+    }
+
+    /// Why [`LoadedStack::missing_truth_image`] and
+    /// [`LoadedStack::missing_motion_field`] are set, one line each, for a
+    /// command that reads the stack without its truth to show as warnings.
+    pub fn warnings(&self) -> Vec<String> {
+        let sidecar = self.sidecar_path.clone().unwrap_or_default();
+        let mut out = Vec::new();
+        for (field, p) in [
+            ("truth.image", &self.missing_truth_image),
+            ("truth.motion.file", &self.missing_motion_field),
+        ] {
+            if let Some(p) = p {
+                out.push(format!(
+                    "{}: {field} names {}, which does not exist; the stack is read without it (evaluate and --motion oracle need it)",
+                    sidecar.display(),
+                    p.display()
+                ));
+            }
+        }
+        out
+    }
 }
 
 /// The sidecar beside a stack's data: `NAME.npy` -> `NAME.json`.
@@ -145,6 +197,14 @@ pub fn read_stack(path: &Path, meta: Option<&Path>) -> Result<LoadedStack> {
     let data_path = match &source {
         Source::Npy(p) | Source::Tiff(p) | Source::Folder(p) => p.clone(),
     };
+    if let Some(m) = meta
+        && !m.exists()
+    {
+        return Err(Error::format(
+            m,
+            "sidecar not found (no such file; it was given as the stack's sidecar)",
+        ));
+    }
     let meta = read_sidecar(&sidecar, &data_path)?;
     let data = match &source {
         Source::Npy(p) => read_npy_frames(p)?,
@@ -158,10 +218,19 @@ pub fn read_stack(path: &Path, meta: Option<&Path>) -> Result<LoadedStack> {
     })?;
     let (n, rows, cols) = (stack.captures(), stack.rows(), stack.cols());
     let base = sidecar.parent().unwrap_or_else(|| Path::new(""));
-    let mut truth = None;
-    let mut motion_field = None;
-    if let Some(t) = truth_section {
-        let tp = base.join(&t.image);
+    let mut loaded = LoadedStack {
+        stack,
+        truth: None,
+        motion_field: None,
+        sidecar_path: Some(sidecar.clone()),
+        missing_truth_image: None,
+        missing_motion_field: None,
+    };
+    let Some(t) = truth_section else {
+        return Ok(loaded);
+    };
+    let tp = base.join(&t.image);
+    if tp.exists() {
         let img = read_npy_f32_dim::<Ix2>(&tp, "(rows, cols)")?;
         if img.dim() != (rows, cols) {
             return Err(Error::format(
@@ -173,46 +242,50 @@ pub fn read_stack(path: &Path, meta: Option<&Path>) -> Result<LoadedStack> {
                 ),
             ));
         }
-        truth = Some(img);
-        if let MotionTruth::Field { file } = &t.motion {
-            let mp = base.join(file);
-            let field = read_npy_f32_dim::<Ix4>(&mp, "(N, rows, cols, 2)")?;
-            if field.dim() != (n, rows, cols, 2) {
-                return Err(Error::format(
-                    &mp,
-                    format!(
-                        "motion field has shape {:?}; valid: (N, rows, cols, 2) = ({n}, {rows}, {cols}, 2)",
-                        field.shape()
-                    ),
-                ));
-            }
-            motion_field = Some(field);
-        }
+        loaded.truth = Some(img);
+    } else {
+        loaded.missing_truth_image = Some(tp);
     }
-    Ok(LoadedStack {
-        stack,
-        truth,
-        motion_field,
-        sidecar_path: Some(sidecar),
-    })
+    if let MotionTruth::Field { file } = &t.motion {
+        let mp = base.join(file);
+        if !mp.exists() {
+            loaded.missing_motion_field = Some(mp);
+            return Ok(loaded);
+        }
+        let field = read_npy_f32_dim::<Ix4>(&mp, "(N, rows, cols, 2)")?;
+        if field.dim() != (n, rows, cols, 2) {
+            return Err(Error::format(
+                &mp,
+                format!(
+                    "motion field has shape {:?}; valid: (N, rows, cols, 2) = ({n}, {rows}, {cols}, 2)",
+                    field.shape()
+                ),
+            ));
+        }
+        loaded.motion_field = Some(field);
+    }
+    Ok(loaded)
 }
+
+/// The longest sidecar we read, bytes: a sidecar with a truth path of one
+/// position per capture for [`crate::stack::MAX_CAPTURES`] captures is
+/// under 4 MB.
+const MAX_SIDECAR_BYTES: u64 = 16 << 20;
 
 /// Reads and checks a sidecar; `data_path` is only for the message when the
 /// sidecar is missing.
 pub fn read_sidecar(sidecar: &Path, data_path: &Path) -> Result<StackMeta> {
-    let text = match std::fs::read_to_string(sidecar) {
-        Ok(t) => t,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
-            return Err(Error::format(
-                sidecar,
-                format!(
-                    "stack sidecar not found (looked for it for {}); write NAME.json beside NAME.npy or pass --meta FILE.json",
-                    data_path.display()
-                ),
-            ));
-        }
-        Err(e) => return Err(Error::io(sidecar, e)),
-    };
+    if !sidecar.exists() {
+        return Err(Error::MissingSidecar {
+            path: sidecar.to_path_buf(),
+            data: data_path.to_path_buf(),
+        });
+    }
+    let text = super::read_capped_text(
+        sidecar,
+        MAX_SIDECAR_BYTES,
+        "a sidecar (a short JSON object)",
+    )?;
     parse_sidecar(sidecar, &text)
 }
 
@@ -350,6 +423,18 @@ fn files_in_natural_order(dir: &Path, keep: impl Fn(&Path) -> bool) -> Result<Ve
     Ok(files)
 }
 
+/// The `(width, height)` a frame file declares, from its header.
+fn frame_dimensions(p: &Path) -> Result<(u32, u32)> {
+    if extension(p) == "png" {
+        png_dimensions(p)
+    } else {
+        let file = std::fs::File::open(p).map_err(|e| Error::io(p, e))?;
+        let mut dec = tiff_decoder(p, std::io::BufReader::new(file))?;
+        dec.dimensions()
+            .map_err(|e| Error::format(p, format!("TIFF: {e}")))
+    }
+}
+
 fn read_folder_frames(dir: &Path) -> Result<Array3<f32>> {
     let files = frame_files(dir)?;
     if files.is_empty() {
@@ -358,6 +443,28 @@ fn read_folder_frames(dir: &Path) -> Result<Array3<f32>> {
             "no frames: the folder holds no .png, .tif or .tiff files (one file per frame: reset read first)",
         ));
     }
+    let max_frames = crate::stack::MAX_CAPTURES + 1;
+    if files.len() > max_frames {
+        return Err(Error::format(
+            dir,
+            format!(
+                "{} frames; valid: the reset read plus at most {} captures",
+                files.len(),
+                crate::stack::MAX_CAPTURES
+            ),
+        ));
+    }
+    // What the headers declare, before any frame is decoded: the frames as
+    // f32 and the stack built from them.
+    let mut pixels: u128 = 0;
+    for p in &files {
+        let (w, h) = frame_dimensions(p)?;
+        pixels += u128::from(w) * u128::from(h);
+    }
+    crate::limits::check_memory(
+        format!("{}: {} frames", dir.display(), files.len()),
+        pixels.checked_mul(8),
+    )?;
     let frames: Vec<Array2<f32>> = files
         .par_iter()
         .map(|p| {
@@ -514,11 +621,13 @@ mod tests {
         })
     }
 
+    /// A sidecar in DV with a 16-bit ADC (the test frames hold codes up to
+    /// about 11000).
     fn meta() -> StackMeta {
         let mut m = StackMeta::electrons(ReadMode::Nondestructive, 0.01, 60.0);
         m.units = Units::Dv;
         m.gain_e_per_dv = 113.5;
-        m.adc_bits = Some(8);
+        m.adc_bits = Some(16);
         m
     }
 
@@ -579,7 +688,7 @@ mod tests {
         assert_eq!(v["tau_s"], 0.01);
         assert_eq!(v["read_noise_e"], 60.0);
         assert_eq!(v["gain_e_per_dv"], 113.5);
-        assert_eq!(v["adc_bits"], 8);
+        assert_eq!(v["adc_bits"], 16);
         assert!(v["full_well_e"].is_null());
         assert_eq!(v["cds_applied"], true);
         assert!(v.get("truth").is_none());
@@ -726,11 +835,21 @@ mod tests {
             e.to_string().contains("3x5") && e.to_string().contains("sim.truth.npy"),
             "{e}"
         );
+        // A truth image that does not exist: the stack reads, without it;
+        // only what needs the truth fails, naming the file.
         std::fs::remove_file(dir.path().join("sim.truth.npy")).unwrap();
-        let e = read_stack(&p, None).unwrap_err();
+        let l = read_stack(&p, None).unwrap();
+        assert!(l.truth.is_none());
+        assert_eq!(
+            l.missing_truth_image.as_deref(),
+            Some(dir.path().join("sim.truth.npy").as_path())
+        );
+        let e = l.truth_image().unwrap_err();
+        assert!(e.to_string().contains("sim.truth.npy"), "{e}");
         assert!(
-            matches!(e, Error::Io { .. }) && e.to_string().contains("sim.truth.npy"),
-            "{e}"
+            l.warnings()[0].contains("does not exist"),
+            "{:?}",
+            l.warnings()
         );
     }
 
@@ -912,7 +1031,11 @@ mod tests {
         let p = d.join("lonely.npy");
         write_npy(&p, &data).unwrap();
         let e = read_stack(&p, None).unwrap_err();
-        has(&e, &["lonely.json", "not found", "--meta"]);
+        assert!(matches!(e, Error::MissingSidecar { .. }), "{e}");
+        has(&e, &["lonely.json", "not found", "lonely.npy"]);
+        // An explicit sidecar that does not exist is named as such.
+        let e = read_stack(&p, Some(&d.join("nope.json"))).unwrap_err();
+        has(&e, &["nope.json", "not found", "given"]);
 
         let e = err_of(d, &data, "{ not json");
         has(&e, &["s.json", "not valid JSON"]);
@@ -1025,16 +1148,9 @@ mod tests {
     /// The paper's own charge stack (reference run, f64 DV) reads as a stack
     /// with a hand-written sidecar.
     #[test]
+    #[ignore = "needs ../shared/reference"]
     fn reads_the_reference_charge_stack() {
-        let dir = concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/../../../shared/reference/cameraman_seed1"
-        );
-        let dir = Path::new(dir);
-        if !dir.is_dir() {
-            eprintln!("skipping: {} not found", dir.display());
-            return;
-        }
+        let dir = crate::shared_data::path("reference/cameraman_seed1");
         let tmp = tempfile::tempdir().unwrap();
         let meta_path = tmp.path().join("q.json");
         // params.txt: sensorGain 0.0087978484006460203 DV per electron.

@@ -275,11 +275,10 @@ mod tests {
     }
 
     #[test]
+    #[ignore = "needs ../shared/reference"]
     fn matches_reference_exactly() {
         for name in reference::FOLDERS {
-            let Some(dir) = reference::folder(name) else {
-                return;
-            };
+            let dir = reference::folder(name);
             let q = reference::a3(&dir, "Q.npy");
             let dq = differential_images(q.view());
             let lambda = paper_lambda(reference::param(&dir, "std_v"), 1);
@@ -299,11 +298,10 @@ mod tests {
     /// 3x3 differential block in the dark, in DV^2, and how often the zero
     /// vector wins in the reference fields and with other penalties.
     #[test]
+    #[ignore = "needs ../shared/reference"]
     fn lambda_finding_numbers() {
         for name in reference::FOLDERS {
-            let Some(dir) = reference::folder(name) else {
-                return;
-            };
+            let dir = reference::folder(name);
             let q = reference::a3(&dir, "Q.npy");
             let dq = differential_images(q.view());
             let gain = reference::param(&dir, "sensorGain");

@@ -175,22 +175,18 @@ pub(crate) mod reference {
     /// The two reference runs.
     pub const FOLDERS: [&str; 2] = ["cameraman_seed1", "checker_noisefree"];
 
-    /// The reference folder `name`, or `None` (with a message) when absent.
-    pub fn folder(name: &str) -> Option<PathBuf> {
-        let dir = PathBuf::from(concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/../../../shared/reference"
-        ))
-        .join(name);
-        if dir.join("Q.npy").is_file() {
-            Some(dir)
-        } else {
-            eprintln!(
-                "SKIP: reference data {} not found (the shared/ folder is absent)",
-                dir.display()
-            );
-            None
-        }
+    /// The reference folder `name` (`../shared/reference/NAME`); panics
+    /// with a message naming it when it is absent. The tests that call it
+    /// are `#[ignore = "needs ../shared/reference"]`: run them with
+    /// `cargo test --workspace -- --ignored` where `../shared` exists.
+    pub fn folder(name: &str) -> PathBuf {
+        let dir = crate::shared_data::path("reference").join(name);
+        assert!(
+            dir.join("Q.npy").is_file(),
+            "{}/Q.npy not found: the reference runs of the paper's code are incomplete",
+            dir.display()
+        );
+        dir
     }
 
     /// A 2-D f64 array.
@@ -261,11 +257,10 @@ mod tests {
     }
 
     #[test]
+    #[ignore = "needs ../shared/reference"]
     fn differential_images_match_reference() {
         for name in reference::FOLDERS {
-            let Some(dir) = reference::folder(name) else {
-                return;
-            };
+            let dir = reference::folder(name);
             let q = reference::a3(&dir, "Q.npy");
             let dq = reference::a3(&dir, "dQ.npy");
             assert_eq!(differential_images(q.view()), dq, "{name}");

@@ -141,11 +141,10 @@ mod tests {
     use super::*;
 
     #[test]
+    #[ignore = "needs ../shared/reference"]
     fn real_mvf_matches_reference_exactly() {
         for name in reference::FOLDERS {
-            let Some(dir) = reference::folder(name) else {
-                return;
-            };
+            let dir = reference::folder(name);
             let positions = reference::positions(&dir);
             let off = reference::param(&dir, "off") as usize;
             let f = real_mvf(off, off, &positions, 100, 100).unwrap();

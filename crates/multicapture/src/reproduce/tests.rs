@@ -1,16 +1,14 @@
 use super::*;
 
-fn data_dir() -> Option<PathBuf> {
-    let p = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/data"));
-    if p.join("cameraman.png").is_file() && p.join("lena.png").is_file() {
-        Some(p)
-    } else {
-        eprintln!(
-            "skipping: {} with cameraman.png and lena.png not found",
-            p.display()
-        );
-        None
-    }
+/// `../shared/data` (the tests that use it are ignored when it is absent).
+fn data_dir() -> PathBuf {
+    let p = crate::shared_data::path("data");
+    assert!(
+        p.join("cameraman.png").is_file() && p.join("lena.png").is_file(),
+        "{} lacks cameraman.png or lena.png",
+        p.display()
+    );
+    p
 }
 
 #[test]
@@ -40,8 +38,9 @@ fn bad_configuration_is_a_clear_error() {
 }
 
 #[test]
+#[ignore = "needs ../shared/data"]
 fn reduced_run_writes_exactly_the_keys() {
-    let Some(data) = data_dir() else { return };
+    let data = data_dir();
     let cfg = Table1Config {
         sensor_px: 48,
         ..Table1Config::paper(&data, 1)
@@ -93,8 +92,9 @@ fn reduced_run_writes_exactly_the_keys() {
 /// generous bands (a few times the seed spread the 3-seed runs show), meant
 /// to catch a broken setup or metric, not to measure agreement.
 #[test]
+#[ignore = "needs ../shared/data"]
 fn faithful_rows_land_near_the_paper_code() {
-    let Some(data) = data_dir() else { return };
+    let data = data_dir();
     let cfg = Table1Config {
         images: vec![TABLE1_IMAGES[0], TABLE1_IMAGES[2]],
         rows: TABLE1_ROWS[..4].to_vec(),

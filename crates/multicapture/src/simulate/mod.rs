@@ -150,37 +150,30 @@ pub fn simulate(cfg: &SimConfig, progress: &dyn Progress) -> Result<Simulation> 
 }
 
 /// Refuses, before any work, a configuration whose stack (f32, `N + 1`
-/// frames of the window) and motion samples (`N * substeps` positions) could
-/// not even be allocated: a size that overflows, or an allocation the system
-/// refuses, is a typed error instead of an abort, a panic or a very long run.
-/// This is a lower bound on the memory used, not an estimate of it.
+/// frames of the window) and motion samples (`N * substeps` positions) do
+/// not fit in the memory limit ([`crate::limits`]): a size that overflows or
+/// is over the limit is a typed error instead of an abort or a very long
+/// run. This is a lower bound on the memory used, not an estimate of it.
 fn check_memory(sensor: &SensorConfig, window: Window) -> Result<()> {
-    let stack_bytes = sensor
-        .captures
-        .checked_add(1)
-        .and_then(|f| f.checked_mul(window.rows))
-        .and_then(|e| e.checked_mul(window.cols))
-        .and_then(|e| e.checked_mul(std::mem::size_of::<f32>()));
-    let motion_bytes = sensor
-        .captures
-        .checked_mul(sensor.substeps)
-        .and_then(|s| s.checked_mul(std::mem::size_of::<[f64; 2]>()));
+    use crate::limits::array_bytes;
+    let stack_bytes = array_bytes(
+        &[sensor.captures.saturating_add(1), window.rows, window.cols],
+        std::mem::size_of::<f32>(),
+    );
+    let motion_bytes = array_bytes(
+        &[sensor.captures, sensor.substeps],
+        std::mem::size_of::<[f64; 2]>(),
+    );
     let bytes = stack_bytes
         .zip(motion_bytes)
-        .and_then(|(a, b)| a.checked_add(b))
-        .filter(|&b| b <= isize::MAX as usize);
-    let fits = bytes.is_some_and(|b| Vec::<u8>::new().try_reserve_exact(b).is_ok());
-    if fits {
-        Ok(())
-    } else {
-        Err(Error::param(
-            "captures",
-            format!(
-                "{} captures of {}x{} pixels with {} sub-steps need more memory than can be allocated; valid: fewer captures or sub-steps, or a smaller window",
-                sensor.captures, window.rows, window.cols, sensor.substeps
-            ),
-        ))
-    }
+        .and_then(|(a, b)| a.checked_add(b));
+    crate::limits::check_memory(
+        format!(
+            "simulating {} captures of {}x{} pixels with {} sub-steps",
+            sensor.captures, window.rows, window.cols, sensor.substeps
+        ),
+        bytes,
+    )
 }
 
 /// Simulates from a scene in memory (levels, `(rows, cols)`, finite and >= 0)

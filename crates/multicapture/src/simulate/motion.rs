@@ -359,11 +359,15 @@ impl MotionSpec {
     }
 }
 
+/// The longest motion path file we read, bytes (far more than one line per
+/// capture for [`crate::stack::MAX_CAPTURES`] captures needs).
+const MAX_PATH_CSV_BYTES: u64 = 64 << 20;
+
 /// Reads a motion path: one `drow,dcol` line per capture (pixels), blank lines
 /// ignored, the first line may be a header (any line whose fields are not
 /// numbers).
 pub fn read_path_csv(path: &Path) -> Result<Vec<[f64; 2]>> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let text = crate::io::read_capped_text(path, MAX_PATH_CSV_BYTES, "a motion path CSV")?;
     let mut out = Vec::new();
     let mut seen_line = false;
     for (n, line) in text.lines().enumerate() {

@@ -135,7 +135,11 @@ fn luma(rgb: [f64; 3], max: f64) -> f64 {
 /// Loads an image file as scene levels. The format is found from the content
 /// (TIFF by its magic number, everything else through the `image` crate).
 pub fn load_image(path: &Path) -> Result<Array2<f64>> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let bytes = crate::io::read_capped(
+        path,
+        crate::limits::max_memory_bytes()?,
+        "an image file (the memory limit bounds it)",
+    )?;
     let is_tiff = bytes.len() >= 4
         && matches!(
             &bytes[..4],
@@ -158,7 +162,14 @@ fn levels_from_samples<T: Copy + Into<f64>>(
     max: f64,
     samples: &[T],
 ) -> Result<Array2<f64>> {
-    if samples.len() != width * height * channels {
+    crate::limits::check_memory(
+        format!("{}: a scene of {width}x{height} pixels", path.display()),
+        crate::limits::array_bytes(&[width, height], std::mem::size_of::<f64>()),
+    )?;
+    let want = width
+        .checked_mul(height)
+        .and_then(|p| p.checked_mul(channels));
+    if want != Some(samples.len()) {
         return Err(Error::format(
             path,
             format!(
@@ -411,14 +422,9 @@ mod tests {
     use super::*;
     use ndarray::array;
 
-    fn shared() -> Option<PathBuf> {
-        let p = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared"));
-        if p.join("data").is_dir() {
-            Some(p)
-        } else {
-            eprintln!("SKIP: {} is absent", p.display());
-            None
-        }
+    /// `../shared` (the tests that use it are ignored when it is absent).
+    fn shared() -> PathBuf {
+        crate::shared_data::path("data").join("..")
     }
 
     #[test]
@@ -513,8 +519,9 @@ mod tests {
     }
 
     #[test]
+    #[ignore = "needs ../shared/data"]
     fn image_formats_load_to_the_same_levels() {
-        let Some(shared) = shared() else { return };
+        let shared = shared();
         let d = shared.join("data");
         let png = load_image(&d.join("cameraman.png")).unwrap();
         let tif = load_image(&d.join("cameraman.tif")).unwrap(); // PackBits

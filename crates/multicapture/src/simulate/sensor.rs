@@ -153,10 +153,14 @@ impl SensorConfig {
                 Err(Error::param(name, format!("{v}; valid: >= 0{unit}")))
             }
         };
-        if self.captures < 2 {
+        if !(2..=crate::stack::MAX_CAPTURES).contains(&self.captures) {
             return Err(Error::param(
                 "captures",
-                format!("{}; valid: 2 or more", self.captures),
+                format!(
+                    "{}; valid: 2 to {} (what a stack may hold)",
+                    self.captures,
+                    crate::stack::MAX_CAPTURES
+                ),
             ));
         }
         positive("tau", self.tau_s, " of seconds")?;

@@ -11,14 +11,9 @@ use super::*;
 use crate::progress::NoProgress;
 use crate::stack::{AdcRounding, ReadMode, Units};
 
-fn shared() -> Option<PathBuf> {
-    let p = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared"));
-    if p.join("reference").is_dir() && p.join("data").is_dir() {
-        Some(p)
-    } else {
-        eprintln!("SKIP: shared data not found at {}", p.display());
-        None
-    }
+/// `../shared` (the tests that use it are ignored when it is absent).
+fn shared() -> PathBuf {
+    crate::shared_data::path("")
 }
 
 /// A number from a reference run's `params.txt` (`KEY VALUE` lines).
@@ -247,8 +242,9 @@ fn photon_transfer_slope_is_one_over_gain() {
 /// The noise-free checker run of the paper's code, bit for bit: Q (DV),
 /// positions, truth, masked scene and the gain.
 #[test]
+#[ignore = "needs ../shared/data and ../shared/reference"]
 fn reproduces_reference_checker_noisefree() {
-    let Some(shared) = shared() else { return };
+    let shared = shared();
     let dir = shared.join("reference/checker_noisefree");
     let cfg = SimConfig {
         scene: SceneSpec::parse("chart:checker").unwrap(),
@@ -309,8 +305,9 @@ fn reproduces_reference_checker_noisefree() {
 /// (`sqrt(var / n)`) and of the variance (`var * sqrt(2 / n)`, d being
 /// near-Gaussian). Also the masked scene and the truth exactly.
 #[test]
+#[ignore = "needs ../shared/data and ../shared/reference"]
 fn matches_reference_cameraman_statistically() {
-    let Some(shared) = shared() else { return };
+    let shared = shared();
     let dir = shared.join("reference/cameraman_seed1");
     let scene =
         load_scene(&SceneSpec::parse(shared.join("data/cameraman.png").to_str().unwrap()).unwrap())

@@ -89,24 +89,18 @@ fn sharp_texture(rows: usize, cols: usize, seed: u64) -> Plane {
     normalise(p, 10.0, 245.0)
 }
 
-fn shared_dir() -> std::path::PathBuf {
-    std::path::PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared"))
-}
-
-/// The cameraman image (levels), or `None` (test skips) when shared/ is absent.
-fn cameraman() -> Option<Plane> {
-    let path = shared_dir().join("data/cameraman.png");
-    let Ok(img) = image::open(&path) else {
-        eprintln!("SKIP: {} not found", path.display());
-        return None;
-    };
+/// The cameraman image (levels) from `../shared/data` (the tests that use
+/// it are ignored when it is absent).
+fn cameraman() -> Plane {
+    let path = crate::shared_data::path("data").join("cameraman.png");
+    let img = image::open(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     let g = img.to_luma8();
     let (w, h) = g.dimensions();
     let mut p = Plane::filled(h as usize, w as usize, 0.0);
     for (x, y, v) in g.enumerate_pixels() {
         p.data[y as usize * w as usize + x as usize] = f32::from(v.0[0]);
     }
-    Some(p)
+    p
 }
 
 /// The motion of a synthetic scene.
@@ -322,8 +316,9 @@ fn static_textured_scene_gives_zero_motion() {
 }
 
 #[test]
+#[ignore = "needs ../shared/data"]
 fn paper_linear_motion() {
-    let Some(cm) = cameraman() else { return };
+    let cm = cameraman();
     let steps = [0, 0, 1, 1, 1, 1, 2, 2, 2, 2, 3, 3, 3, 3, 4, 4];
     let pos: Vec<[f64; 2]> = steps.iter().map(|&s| [s as f64, s as f64]).collect();
     let syn = synthesize(&cm, SIZE, SIZE, N, &Motion::Global(translations(&pos)), 4);
