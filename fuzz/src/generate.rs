@@ -87,17 +87,7 @@ pub fn npy(rng: &mut Rng, ndim_hint: Option<usize>) -> Vec<u8> {
         };
     }
     let version: u8 = if rng.one_in(4) { 2 } else { 1 };
-    let prefix = 6 + 2 + if version == 1 { 2 } else { 4 };
-    let pad = (64 - (prefix + dict.len() + 1) % 64) % 64;
-    let header = format!("{dict}{}\n", " ".repeat(pad));
-    let mut out = b"\x93NUMPY".to_vec();
-    out.extend([version, 0]);
-    if version == 1 {
-        out.extend((header.len() as u16).to_le_bytes());
-    } else {
-        out.extend((header.len() as u32).to_le_bytes());
-    }
-    out.extend(header.as_bytes());
+    let mut out = npy_header(version, &dict);
     let item = match descr {
         "<f8" => 8,
         "<u2" | ">u2" | "<f2" => 2,
@@ -129,25 +119,33 @@ pub fn npy(rng: &mut Rng, ndim_hint: Option<usize>) -> Vec<u8> {
     out
 }
 
+/// The magic string, version, header length and header of an `.npy` file
+/// whose header dict is `dict`, padded as numpy pads it.
+fn npy_header(version: u8, dict: &str) -> Vec<u8> {
+    let prefix = 6 + 2 + if version == 1 { 2 } else { 4 };
+    let pad = (64 - (prefix + dict.len() + 1) % 64) % 64;
+    let header = format!("{dict}{}\n", " ".repeat(pad));
+    let mut out = b"\x93NUMPY".to_vec();
+    out.extend([version, 0]);
+    if version == 1 {
+        out.extend((header.len() as u16).to_le_bytes());
+    } else {
+        out.extend((header.len() as u32).to_le_bytes());
+    }
+    out.extend(header.as_bytes());
+    out
+}
+
 /// A valid `.npy` of f32 with the given shape and values from `f`.
 pub fn npy_f32(shape: &[usize], mut f: impl FnMut(usize) -> f32) -> Vec<u8> {
-    let shape_text = format!(
-        "({}{})",
-        shape
-            .iter()
-            .map(usize::to_string)
-            .collect::<Vec<_>>()
-            .join(", "),
-        if shape.len() == 1 { "," } else { "" }
+    let dims: Vec<String> = shape.iter().map(usize::to_string).collect();
+    let comma = if shape.len() == 1 { "," } else { "" };
+    let dict = format!(
+        "{{'descr': '<f4', 'fortran_order': False, 'shape': ({}{comma}), }}",
+        dims.join(", ")
     );
-    let dict = format!("{{'descr': '<f4', 'fortran_order': False, 'shape': {shape_text}, }}");
-    let pad = (64 - (10 + dict.len() + 1) % 64) % 64;
-    let header = format!("{dict}{}\n", " ".repeat(pad));
-    let mut out = b"\x93NUMPY\x01\x00".to_vec();
-    out.extend((header.len() as u16).to_le_bytes());
-    out.extend(header.as_bytes());
-    let n: usize = shape.iter().product();
-    for i in 0..n {
+    let mut out = npy_header(1, &dict);
+    for i in 0..shape.iter().product() {
         out.extend(f(i).to_le_bytes());
     }
     out

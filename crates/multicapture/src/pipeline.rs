@@ -274,6 +274,7 @@ fn reconstruct_unchecked(
                     Err(_) => (truth_displacement(stack, truth_field)?, None),
                 },
                 MotionMethod::Auto => {
+                    check_auto_size(stack)?;
                     let auto = crate::motion::auto::estimate_motion(
                         stack,
                         &crate::motion::auto::AutoMotionOptions::default(),
@@ -457,6 +458,26 @@ pub fn truth_displacement(
     }
 }
 
+/// The smallest frames, in rows and columns, that `--motion auto` takes:
+/// its gradients are central differences, which need a pixel on each side.
+/// (Found by the fuzzing harness: on 1- or 2-pixel frames the motion stage
+/// panicked.)
+pub const AUTO_MIN_SIDE: usize = 3;
+
+fn check_auto_size(stack: &CaptureStack) -> Result<()> {
+    if stack.rows() >= AUTO_MIN_SIDE && stack.cols() >= AUTO_MIN_SIDE {
+        return Ok(());
+    }
+    Err(Error::param(
+        "motion",
+        format!(
+            "auto needs frames of at least {AUTO_MIN_SIDE}x{AUTO_MIN_SIDE} pixels, these are {}x{}; valid for smaller frames: --motion none, paper or oracle",
+            stack.rows(),
+            stack.cols()
+        ),
+    ))
+}
+
 /// The sidecar's global truth motion must give one position per capture.
 fn check_positions_count(positions: &[[f64; 2]], captures: usize) -> Result<()> {
     if positions.len() == captures {
@@ -548,6 +569,24 @@ mod tests {
     fn paper_setup(seed: u64) -> crate::simulate::Simulation {
         let cfg = SimConfig::paper_setup(SceneSpec::Chart(Chart::DeadLeaves), 60, 60, seed);
         simulate(&cfg, &NoProgress).unwrap()
+    }
+
+    /// Auto motion on frames too small for its gradients is an error, not
+    /// a panic (the fuzzing harness found `motion::auto` panicking on 3x2).
+    #[test]
+    fn auto_motion_refuses_frames_too_small_for_it() {
+        for (rows, cols) in [(3, 2), (2, 5), (1, 1)] {
+            let data = ndarray::Array3::from_shape_fn((5, rows, cols), |(k, _, _)| k as f32 * 10.0);
+            let meta =
+                crate::stack::StackMeta::electrons(crate::ReadMode::Nondestructive, 0.01, 5.0);
+            let stack = CaptureStack::new(data, meta).unwrap();
+            let opts = ReconstructOptions {
+                motion: MotionMethod::Auto,
+                estimator: EstimatorKind::Blue,
+            };
+            let e = reconstruct(&stack, None, &opts, &NoProgress).unwrap_err();
+            assert!(e.to_string().contains("at least 3x3"), "{e}");
+        }
     }
 
     /// A sidecar whose global truth motion does not give one position per
