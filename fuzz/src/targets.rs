@@ -347,6 +347,8 @@ fn small_meta(p: &[u8], captures: usize) -> multicapture::StackMeta {
                     .collect(),
             },
             border_px: (b(14) % 2 == 0).then_some(usize::from(b(15) % 3)),
+            gain_e_per_dv: None,
+            read_noise_e: None,
         });
     }
     m

@@ -63,7 +63,7 @@ pub fn check_outputs(inputs: &[&Path], outputs: &[&Path]) -> Result<()> {
 }
 
 /// The files a stack occupies: `NAME.npy`, `NAME.json`, `NAME.truth.npy`,
-/// `NAME.motion.npy`.
+/// `NAME.motion.npy`, `NAME.prnu.npy`, `NAME.dsnu.npy`.
 pub fn stack_files(npy: &Path) -> Vec<PathBuf> {
     let stem = npy.with_extension("");
     vec![
@@ -71,5 +71,7 @@ pub fn stack_files(npy: &Path) -> Vec<PathBuf> {
         stem.with_extension("json"),
         PathBuf::from(format!("{}.truth.npy", stem.display())),
         PathBuf::from(format!("{}.motion.npy", stem.display())),
+        PathBuf::from(format!("{}.prnu.npy", stem.display())),
+        PathBuf::from(format!("{}.dsnu.npy", stem.display())),
     ]
 }

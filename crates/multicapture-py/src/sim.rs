@@ -131,6 +131,7 @@ pub fn simulate(
         mode,
         substeps: count("substeps", substeps)?,
         seed,
+        fpn: Default::default(),
     };
     let cfg = SimConfig {
         scene,

@@ -26,6 +26,8 @@
 //! - [`metrics`]: image-quality measures against ground truth (section III);
 //! - [`reproduce`]: the paper's Table 1 and Figures 6-7, end to end;
 //! - [`report`]: figures and the demo's HTML report;
+//! - [`pixel_maps`]: per-pixel fixed-pattern maps (EMVA 1288's PRNU and
+//!   DSNU) that the simulator draws and the estimators use;
 //! - [`limits`]: the memory guard every reader and command checks before it
 //!   allocates.
 #![deny(missing_docs)]
@@ -37,6 +39,7 @@ pub mod limits;
 pub mod metrics;
 pub mod motion;
 pub mod pipeline;
+pub mod pixel_maps;
 pub mod progress;
 pub mod report;
 pub mod reproduce;
@@ -48,5 +51,6 @@ pub mod tracks;
 mod shared_data;
 
 pub use error::{Error, Result};
+pub use pixel_maps::PixelMaps;
 pub use progress::{NoProgress, Progress};
 pub use stack::{CaptureStack, MotionTruth, ReadMode, StackMeta, Truth, Units};

@@ -327,6 +327,72 @@ pub fn evaluate(
     })
 }
 
+/// The spread of the standardized errors `z = (image - truth) / sigma` of an
+/// estimate with its variance: an honest variance gives `std` 1.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ZStats {
+    /// Mean of `z`.
+    pub mean: f64,
+    /// Sample standard deviation of `z`.
+    pub std: f64,
+    /// Pixels used (finite, positive variance, inside the margin).
+    pub count: usize,
+}
+
+/// [`ZStats`] of `image_dv` (DV at the full exposure of `captures`
+/// captures) with variance `variance_dv2` against `truth_levels`, the truth
+/// in DV being `truth * electrons_per_level_per_capture * N /
+/// gain_e_per_dv` (the truth section's gain where it has one, else the
+/// sidecar's: a stack whose gain was calibrated is scored against the true
+/// one). Pixels within `margin` of the border and pixels without a finite
+/// positive variance are left out. An error when no pixel is left or the
+/// sidecar has no truth.
+pub fn standardized_errors(
+    image_dv: ArrayView2<f32>,
+    variance_dv2: ArrayView2<f32>,
+    truth_levels: ArrayView2<f32>,
+    meta: &StackMeta,
+    captures: usize,
+    margin: usize,
+) -> Result<ZStats> {
+    let truth = meta
+        .truth
+        .as_ref()
+        .ok_or_else(|| Error::param("truth", "the stack's sidecar has no truth section"))?;
+    check_pair(&image_dv, &truth_levels, "image", "truth")?;
+    check_pair(&variance_dv2, &truth_levels, "variance", "truth")?;
+    let gain = truth.gain_e_per_dv.unwrap_or(meta.gain_e_per_dv);
+    let scale = truth.electrons_per_level_per_capture * captures as f64 / gain;
+    let (rows, cols) = image_dv.dim();
+    let (mut n, mut sum, mut sum2) = (0usize, 0.0, 0.0);
+    for r in margin..rows.saturating_sub(margin) {
+        for c in margin..cols.saturating_sub(margin) {
+            let v = f64::from(variance_dv2[[r, c]]);
+            if !(v.is_finite() && v > 0.0) {
+                continue;
+            }
+            let z =
+                (f64::from(image_dv[[r, c]]) - f64::from(truth_levels[[r, c]]) * scale) / v.sqrt();
+            n += 1;
+            sum += z;
+            sum2 += z * z;
+        }
+    }
+    if n < 2 {
+        return Err(Error::param(
+            "variance",
+            format!("{n} pixels with a finite positive variance inside the margin; need 2"),
+        ));
+    }
+    let mean = sum / n as f64;
+    let var = (sum2 - n as f64 * mean * mean) / (n - 1) as f64;
+    Ok(ZStats {
+        mean,
+        std: var.max(0.0).sqrt(),
+        count: n,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -501,6 +567,8 @@ mod tests {
                 positions: vec![[0.0, 0.0]; 16],
             },
             border_px: None,
+            gain_e_per_dv: None,
+            read_noise_e: None,
         });
         m
     }

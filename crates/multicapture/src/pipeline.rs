@@ -378,7 +378,9 @@ fn reconstruct_unchecked(
     }
 }
 
-/// The stack as the paper's `Q`: cumulative DV after CDS, f64.
+/// The stack as the paper's `Q`: cumulative DV after CDS, f64, with the
+/// stack's fixed-pattern maps applied (dark offset subtracted from
+/// destructive frames, every charge divided by its pixel's response).
 pub fn stack_in_dv(stack: &CaptureStack) -> Array3<f64> {
     let meta = stack.meta();
     let scale = stack.electrons_per_unit() / meta.gain_e_per_dv;
@@ -391,6 +393,17 @@ pub fn stack_in_dv(stack: &CaptureStack) -> Array3<f64> {
             f.zip_mut_with(&reset, |v, &r| *v -= f64::from(r));
         }
     }
+    let maps = stack.maps();
+    if meta.mode == crate::stack::ReadMode::Destructive
+        && meta.cds_applied
+        && let Some(offset) = maps.dark_offset_e()
+    {
+        // the dark offset that CDS did not remove (crate::pixel_maps)
+        let offset = offset.mapv(|o| f64::from(o) / stack.electrons_per_unit());
+        for mut f in q.outer_iter_mut().skip(1) {
+            f -= &offset;
+        }
+    }
     if meta.mode == crate::stack::ReadMode::Destructive {
         // A burst of frames: the paper's Q is their running sum.
         for k in 1..q.dim().0 {
@@ -400,6 +413,14 @@ pub fn stack_in_dv(stack: &CaptureStack) -> Array3<f64> {
         }
     }
     q.mapv_inplace(|v| v * scale);
+    if let Some(g) = maps.response() {
+        // flat-fielded charges (an approximation for the paper's tracks,
+        // which cross pixels; its noise model ignores the response)
+        let g = g.mapv(f64::from);
+        for mut f in q.outer_iter_mut() {
+            f /= &g;
+        }
+    }
     q
 }
 

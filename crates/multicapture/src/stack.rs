@@ -28,6 +28,7 @@ use ndarray::{Array3, ArrayView2, ArrayView3, Axis, CowArray, Ix3};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
+use crate::pixel_maps::PixelMaps;
 
 /// The value of the sidecar's `format` field.
 pub const FORMAT_NAME: &str = "multicapture-stack";
@@ -132,10 +133,35 @@ pub struct Truth {
     /// the paper's oracle (`realMVF`) takes it as its offset.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub border_px: Option<usize>,
+    /// The sensor's true conversion gain, e-/DV, where the sidecar's own
+    /// may differ (withheld, or filled in by `calibrate`): what metrics
+    /// convert the truth with.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gain_e_per_dv: Option<f64>,
+    /// The sensor's true read noise, electrons rms, where the sidecar's own
+    /// may differ.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub read_noise_e: Option<f64>,
 }
 
 fn default_true() -> bool {
     true
+}
+
+/// The sidecar's `pixel_maps` section: files (relative to the sidecar) of
+/// per-pixel fixed-pattern maps that the estimators use ([`PixelMaps`]).
+/// Each is an f32 `.npy` of shape `(rows, cols)`.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PixelMapFiles {
+    /// The photo-response map (EMVA 1288's PRNU): each pixel's response
+    /// relative to the mean pixel, mean 1 (`NAME.prnu.npy`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub response: Option<String>,
+    /// The dark-offset map (EMVA 1288's DSNU): each pixel's dark signal
+    /// offset, electrons, added to every read (`NAME.dsnu.npy`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dark_offset_e: Option<String>,
 }
 
 /// The sidecar (`NAME.json`) of a stack: what an estimator must know.
@@ -178,6 +204,11 @@ pub struct StackMeta {
     /// Dark current, electrons per second, if known (absent means 0).
     #[serde(default)]
     pub dark_current_e_per_s: f64,
+    /// Per-pixel fixed-pattern maps, when known ([`PixelMaps`]): file names
+    /// relative to the sidecar. A stack in memory carries the maps
+    /// themselves ([`CaptureStack::maps`]); the writer fills these names in.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pixel_maps: Option<PixelMapFiles>,
     /// Ground truth, for simulated stacks.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub truth: Option<Truth>,
@@ -201,6 +232,7 @@ impl StackMeta {
             adc_rounding: AdcRounding::Round,
             adc_clips: true,
             dark_current_e_per_s: 0.0,
+            pixel_maps: None,
             truth: None,
         }
     }
@@ -434,6 +466,7 @@ fn check_values(data: ArrayView3<f32>, meta: &StackMeta) -> Result<()> {
 pub struct CaptureStack<'a> {
     data: CowArray<'a, f32, Ix3>,
     meta: StackMeta,
+    maps: PixelMaps,
 }
 
 impl CaptureStack<'static> {
@@ -477,7 +510,50 @@ impl<'a> CaptureStack<'a> {
             )));
         }
         check_values(data.view(), &meta)?;
-        Ok(CaptureStack { data, meta })
+        Ok(CaptureStack {
+            data,
+            meta,
+            maps: PixelMaps::none(),
+        })
+    }
+
+    /// The stack with per-pixel fixed-pattern maps, which the estimators
+    /// then use ([`crate::pixel_maps`]); the maps must be the frames' size.
+    pub fn with_maps(mut self, maps: PixelMaps) -> Result<Self> {
+        if let Some(dim) = maps.dim()
+            && dim != (self.rows(), self.cols())
+        {
+            return Err(Error::InvalidStack(format!(
+                "pixel maps of {}x{} for frames of {}x{}; they must be the same size",
+                dim.0,
+                dim.1,
+                self.rows(),
+                self.cols()
+            )));
+        }
+        self.maps = maps;
+        Ok(self)
+    }
+
+    /// The per-pixel fixed-pattern maps (none unless given).
+    pub fn maps(&self) -> &PixelMaps {
+        &self.maps
+    }
+
+    /// The stack without its maps (e.g. to withhold them from a simulated
+    /// stack's sidecar).
+    pub fn without_maps(mut self) -> Self {
+        self.maps = PixelMaps::none();
+        self
+    }
+
+    /// Whether the readers subtract the dark-offset map from each frame:
+    /// destructive frames stored with `cds_applied` (elsewhere the offset
+    /// cancels in a difference of reads, see [`crate::pixel_maps`]).
+    fn subtracts_dark_offset(&self) -> bool {
+        self.meta.mode == ReadMode::Destructive
+            && self.meta.cds_applied
+            && self.maps.dark_offset_e().is_some()
     }
 
     /// The frames, axis order (capture, row, col), in the stored units.
@@ -501,7 +577,7 @@ impl<'a> CaptureStack<'a> {
         &mut self.meta
     }
 
-    /// Takes the stack apart (copies borrowed frames).
+    /// Takes the stack apart (copies borrowed frames; the maps are dropped).
     pub fn into_parts(self) -> (Array3<f32>, StackMeta) {
         (self.data.into_owned(), self.meta)
     }
@@ -537,7 +613,9 @@ impl<'a> CaptureStack<'a> {
     /// minus the bias frame when CDS is not applied). `well_out[k]` receives the
     /// charge in the well at read `k` (non-destructive: the cumulative `Q_k`
     /// with `Q_0 = 0`; destructive: frame `k`'s own charge), which the
-    /// saturation test compares with [`StackMeta::saturation_e`]. The slices
+    /// saturation test compares with [`StackMeta::saturation_e`]. Destructive
+    /// frames stored with CDS applied have the dark-offset map subtracted
+    /// when the stack has one ([`crate::pixel_maps`]). The slices
     /// must have length `N` and `N + 1`.
     pub fn pixel_increments_e(
         &self,
@@ -572,9 +650,15 @@ impl<'a> CaptureStack<'a> {
                 }
             }
             ReadMode::Destructive => {
+                let dark_offset = if self.subtracts_dark_offset() {
+                    self.maps.dark_offset_at(row, col)
+                } else {
+                    0.0
+                };
                 well_out[0] = 0.0;
                 for k in 1..=n {
-                    out[k - 1] = (f64::from(self.data[[k, row, col]]) - base) * e - off;
+                    out[k - 1] =
+                        (f64::from(self.data[[k, row, col]]) - base) * e - off - dark_offset;
                     well_out[k] = out[k - 1];
                 }
             }
@@ -596,6 +680,11 @@ impl<'a> CaptureStack<'a> {
             let off = self.meta.adc_offset_e();
             for (o, &x) in out.iter_mut().zip(read.iter()) {
                 *o = f64::from(x) * e - off;
+            }
+            if self.subtracts_dark_offset() {
+                for (c, o) in out.iter_mut().enumerate() {
+                    *o -= self.maps.dark_offset_at(row, c);
+                }
             }
         } else {
             let reset = self.data.index_axis(Axis(0), 0);
@@ -778,6 +867,8 @@ mod tests {
             electrons_per_level_per_capture: 1.0,
             motion: MotionTruth::Global { positions: vec![] },
             border_px: None,
+            gain_e_per_dv: None,
+            read_noise_e: None,
         });
         let mut v = serde_json::to_value(&m).unwrap();
         v["truth"]["border"] = serde_json::json!(3);

@@ -36,6 +36,27 @@ pub fn run(args: Args) -> Result<()> {
     } else if let Some(p) = &loaded.missing_truth_image {
         writeln!(out, "truth image: {} (missing)", p.display())?;
     }
+    let spread = |a: ndarray::ArrayView2<f32>| {
+        let n = a.len() as f64;
+        let m = a.iter().map(|&v| f64::from(v)).sum::<f64>() / n;
+        let v = a.iter().map(|&v| (f64::from(v) - m).powi(2)).sum::<f64>() / (n - 1.0).max(1.0);
+        (m, v.sqrt())
+    };
+    if let Some(g) = stack.maps().response() {
+        let (m, sd) = spread(g);
+        writeln!(
+            out,
+            "response map (PRNU): mean {m:.4}, spread {:.3}% (the estimators divide by it)",
+            100.0 * sd / m
+        )?;
+    }
+    if let Some(o) = stack.maps().dark_offset_e() {
+        let (m, sd) = spread(o);
+        writeln!(
+            out,
+            "dark-offset map (DSNU): mean {m:.3} e-, spread {sd:.3} e- (subtracted from destructive frames stored with CDS)"
+        )?;
+    }
     let unit = match stack.meta().units {
         multicapture::Units::Dv => "DV",
         multicapture::Units::Electrons => "e-",

@@ -6,7 +6,7 @@ use anyhow::{Context, Result, bail};
 use multicapture::ReadMode;
 use multicapture::io::stack_file;
 use multicapture::simulate::{
-    AdcGain, MotionSpec, SceneSpec, SensorConfig, SimConfig, Window, simulate,
+    AdcGain, FixedPatternConfig, MotionSpec, SceneSpec, SensorConfig, SimConfig, Window, simulate,
 };
 
 use crate::paths;
@@ -19,6 +19,13 @@ pub enum Mode {
     Nondestructive,
     /// A burst of ordinary frames, each with its own read noise.
     Destructive,
+}
+
+/// What `simulate --withhold` leaves out of the sidecar.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Withheld {
+    /// The fixed-pattern maps (PRNU, DSNU).
+    Maps,
 }
 
 /// Flags of `simulate`. Defaults reproduce the paper's setup.
@@ -127,6 +134,35 @@ pub struct Args {
     /// Seed of the noise (the same seed gives the same stack on any thread count).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Photo-response non-uniformity (EMVA 1288's PRNU), percent: the
+    /// spatial standard deviation of the pixels' response over its mean.
+    /// The map goes to NAME.prnu.npy, named in the sidecar, and the
+    /// estimators flat-field with it (unless --withhold maps).
+    #[arg(
+        long,
+        allow_negative_numbers = true,
+        default_value_t = 0.0,
+        value_name = "PERCENT"
+    )]
+    pub prnu: f64,
+    /// Dark-signal non-uniformity (EMVA 1288's DSNU), electrons: the spatial
+    /// standard deviation of the pixels' dark offset, in every read (CDS
+    /// cancels it in non-destructive stacks). The map goes to NAME.dsnu.npy.
+    #[arg(
+        long,
+        allow_negative_numbers = true,
+        default_value_t = 0.0,
+        value_name = "ELECTRONS"
+    )]
+    pub dsnu: f64,
+    /// Seed of the PRNU and DSNU maps (the sensor), apart from the noise
+    /// seed: stacks with one --fpn-seed come from one sensor.
+    #[arg(long, default_value_t = 0)]
+    pub fpn_seed: u64,
+    /// What the sidecar leaves out, comma separated: maps (the PRNU and
+    /// DSNU maps, which the estimators then do without).
+    #[arg(long, value_name = "LIST", value_delimiter = ',')]
+    pub withhold: Vec<Withheld>,
     /// Output: writes NAME.npy, NAME.json and NAME.truth.npy.
     #[arg(long, value_name = "NAME.npy")]
     pub out: PathBuf,
@@ -201,6 +237,11 @@ pub fn run(args: Args) -> Result<()> {
         },
         substeps: args.substeps,
         seed: args.seed,
+        fpn: FixedPatternConfig {
+            prnu_pct: args.prnu,
+            dsnu_e: args.dsnu,
+            seed: args.fpn_seed,
+        },
     };
     let cfg = SimConfig {
         scene,
@@ -210,7 +251,10 @@ pub fn run(args: Args) -> Result<()> {
         sensor,
     };
     let progress = TerminalProgress::new(args.quiet);
-    let sim = simulate(&cfg, &progress)?;
+    let mut sim = simulate(&cfg, &progress)?;
+    if args.withhold.contains(&Withheld::Maps) {
+        sim.stack = sim.stack.without_maps();
+    }
     stack_file::write_stack_with_motion(
         &args.out,
         &sim.stack,

@@ -14,6 +14,13 @@
 //! short capture scaled by N) and `last` = `(Q_N - N dark) / gain` (the single
 //! long capture; destructive mode: the sum of the frames).
 //!
+//! # Fixed-pattern maps
+//!
+//! With a response map (PRNU) every estimate, the baselines included, is
+//! divided by the pixel's response and its variance by the square; a
+//! destructive stack's dark-offset map (DSNU) is subtracted where the charges
+//! are read (see [`crate::pixel_maps`]).
+//!
 //! # Saturation
 //!
 //! A read is saturated when its well charge is at or above
@@ -152,6 +159,7 @@ pub fn reconstruct_pixels(
     let saturation_e = meta.saturation_e().unwrap_or(f64::INFINITY);
     let scale = n as f64 / meta.gain_e_per_dv;
     let destructive = meta.mode == ReadMode::Destructive;
+    let maps = stack.maps();
 
     let mut image = Array2::<f32>::zeros((rows, cols));
     let mut variance = Array2::<f32>::zeros((rows, cols));
@@ -218,8 +226,10 @@ pub fn reconstruct_pixels(
                         })
                     }
                 };
-                img[col] = (out.mu_e * scale) as f32;
-                var[col] = (out.var_e2 * scale * scale) as f32;
+                // flat-fielding: exact for one pixel's ramp (crate::pixel_maps)
+                let g = maps.response_at(row, col);
+                img[col] = (out.mu_e / g * scale) as f32;
+                var[col] = (out.var_e2 / (g * g) * scale * scale) as f32;
                 c2[col] = out.chi2 as f32;
                 // kept <= n <= u16::MAX, checked above.
                 df[col] = out.dof as u16;

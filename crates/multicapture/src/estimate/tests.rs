@@ -660,3 +660,156 @@ fn deterministic_across_thread_counts() {
     assert_eq!(a.image_dv, b.image_dv);
     assert_eq!(a.variance_dv2, b.variance_dv2);
 }
+
+/// The z-spread `(image - truth) / sigma` of a simulated stack's
+/// reconstruction, `margin` pixels in from the border.
+fn z_of(
+    sim: &crate::simulate::Simulation,
+    stack: &CaptureStack,
+    motion: crate::pipeline::MotionMethod,
+    margin: usize,
+) -> crate::metrics::ZStats {
+    use crate::pipeline::{EstimatorKind, ReconstructOptions, reconstruct};
+    let opts = ReconstructOptions {
+        motion,
+        estimator: EstimatorKind::Blue,
+    };
+    let out = reconstruct(stack, None, &opts, &NoProgress).unwrap();
+    let rec = out.reconstruction;
+    crate::metrics::standardized_errors(
+        rec.image_dv.view(),
+        rec.variance_dv2.as_ref().unwrap().view(),
+        sim.truth.view(),
+        stack.meta(),
+        stack.captures(),
+        margin,
+    )
+    .unwrap()
+}
+
+/// Fixed-pattern noise (EMVA 1288's PRNU and DSNU): with the maps the
+/// estimators' variance is honest again, without them the pattern is an
+/// error the variance does not hold. PRNU 3% on a bright scene (about 1900
+/// e- per capture, 16 captures: the estimate's own relative sd is 0.6%, so
+/// without the response map z has a spread of about 5), per pixel and
+/// along whole-pixel tracks that cross pixels of different response
+/// (oracle motion 4,4). DSNU 30 e- on destructive frames (per frame sd
+/// about 45 e-, 16 frames: sd 11 e- of the mean against a 30 e- offset).
+/// Tolerance of the z-spread with the maps: the sd of a sample sd of `n`
+/// standard normals is `1 / sqrt(2 n)`, 5 of those (about 0.08 for the
+/// 30x30 pixels away from the border); the mean within 5 / sqrt(n).
+#[test]
+fn fixed_pattern_maps_keep_the_variance_honest() {
+    use crate::pipeline::MotionMethod;
+    use crate::simulate::{FixedPatternConfig, SensorConfig, Window, simulate_scene};
+    let size = 40;
+    let scene = ndarray::Array2::from_shape_fn((size, size), |(r, c)| {
+        200.0 + 40.0 * ((r as f64 * 0.7).sin() * (c as f64 * 0.45).cos())
+    });
+    let still = vec![[0.0, 0.0]; 16];
+    let moving: Vec<[f64; 2]> = (0..16).map(|k| [(k / 4) as f64, (k / 4) as f64]).collect();
+    let cases = [
+        (
+            ReadMode::Nondestructive,
+            3.0,
+            0.0,
+            &still,
+            MotionMethod::None,
+        ),
+        (
+            ReadMode::Nondestructive,
+            3.0,
+            0.0,
+            &moving,
+            MotionMethod::Oracle,
+        ),
+        (ReadMode::Destructive, 0.0, 30.0, &still, MotionMethod::None),
+    ];
+    for (mode, prnu_pct, dsnu_e, positions, motion) in cases {
+        let sensor = SensorConfig {
+            adc_bits: None,
+            read_noise_e: 10.0,
+            photons_per_level: 40.0,
+            mode,
+            seed: 11,
+            fpn: FixedPatternConfig {
+                prnu_pct,
+                dsnu_e,
+                seed: 3,
+            },
+            ..SensorConfig::default()
+        };
+        let sim = simulate_scene(
+            &scene,
+            Window::whole(size, size),
+            None,
+            positions,
+            &sensor,
+            &NoProgress,
+        )
+        .unwrap();
+        assert!(!sim.stack.maps().is_empty());
+        let margin = 5;
+        let with = z_of(&sim, &sim.stack, motion, margin);
+        let without = z_of(&sim, &sim.stack.clone().without_maps(), motion, margin);
+        let n = with.count as f64;
+        eprintln!(
+            "{mode:?} prnu {prnu_pct}% dsnu {dsnu_e} e- {motion:?}: z std {:.3} (mean {:.3}) with the maps, {:.3} without",
+            with.std, with.mean, without.std
+        );
+        assert!(
+            (with.std - 1.0).abs() < 5.0 / (2.0 * n).sqrt(),
+            "z std {} with the maps",
+            with.std
+        );
+        assert!(with.mean.abs() < 5.0 / n.sqrt(), "z mean {}", with.mean);
+        assert!(without.std > 2.0, "z std {} without the maps", without.std);
+    }
+}
+
+/// A dark offset is in every read, the reset read included, so CDS cancels
+/// it: a non-destructive stack with DSNU is the stack without it (to f32
+/// rounding), and its map changes no estimate.
+#[test]
+fn dark_offset_cancels_in_nondestructive_stacks() {
+    use crate::simulate::{FixedPatternConfig, SensorConfig, Window, simulate_scene};
+    let scene = ndarray::Array2::from_elem((12, 12), 50.0);
+    let sensor = |dsnu_e| SensorConfig {
+        adc_bits: None,
+        seed: 2,
+        fpn: FixedPatternConfig {
+            prnu_pct: 0.0,
+            dsnu_e,
+            seed: 1,
+        },
+        ..SensorConfig::default()
+    };
+    let sim = |dsnu| {
+        simulate_scene(
+            &scene,
+            Window::whole(12, 12),
+            None,
+            &[[0.0, 0.0]; 16],
+            &sensor(dsnu),
+            &NoProgress,
+        )
+        .unwrap()
+    };
+    let (plain, offset) = (sim(0.0), sim(25.0));
+    let worst = plain
+        .stack
+        .data()
+        .iter()
+        .zip(offset.stack.data().iter())
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0f32, f32::max);
+    assert!(worst < 1e-3, "{worst} e-");
+    let a = reconstruct_pixels(&offset.stack, PixelEstimator::Blue, &NoProgress).unwrap();
+    let b = reconstruct_pixels(
+        &offset.stack.clone().without_maps(),
+        PixelEstimator::Blue,
+        &NoProgress,
+    )
+    .unwrap();
+    assert_eq!(a.image_dv, b.image_dv);
+}

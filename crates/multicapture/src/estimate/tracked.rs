@@ -65,6 +65,14 @@
 //! is always its segment that contains capture 1 (the reference time).
 //! This is the jump detection of ramp fitting for cosmic rays.
 //!
+//! # Fixed-pattern maps
+//!
+//! With a response map (PRNU) each sample is divided by the response of the
+//! pixel it is read from, and its variance follows (the read noise over the
+//! response squared, the shot noise over the response); a destructive
+//! stack's dark-offset map (DSNU) is subtracted from its frames. See
+//! [`crate::pixel_maps`].
+//!
 //! # Saturation
 //!
 //! A sample whose read is at or above [`crate::StackMeta::saturation_e`] is
@@ -94,7 +102,7 @@
 //! the track: in a uniform region motion is unobservable and a track broken
 //! into short segments only adds read noise.
 
-use ndarray::{Array2, ArrayView3, ArrayView4, Axis};
+use ndarray::{Array2, ArrayView2, ArrayView3, ArrayView4, Axis};
 use rayon::prelude::*;
 
 use crate::error::{Error, Result};
@@ -158,8 +166,13 @@ struct Sample {
     taps: [(usize, f32); MAX_TAPS],
     /// Number of used entries in `taps`.
     n_taps: usize,
-    /// Sum of squared weights.
+    /// Sum of squared weights, each over the response of its pixel: the
+    /// factor of the shot-noise variance (the sum of squared weights
+    /// without a response map).
     w2: f64,
+    /// Sum of squared weights: the factor of the read-noise variance (each
+    /// weight includes its pixel's `1 / response`).
+    w2_read: f64,
     /// Where the sample was read relative to the point's position, pixels
     /// (the nearest pixel's offset; 0 for bilinear samples).
     offset_px: [f32; 2],
@@ -169,17 +182,20 @@ struct Sample {
 }
 
 impl Sample {
-    /// The sample of a point at a whole pixel (flat index `pixel`): that
-    /// pixel's charge `value_e` alone, weight 1.
-    fn whole_pixel(capture: usize, pixel: usize, value_e: f64) -> Sample {
+    /// The sample of a point at a whole pixel (flat index `pixel`, of
+    /// response `response`): that pixel's charge `value_e` (dark removed)
+    /// alone, over its response.
+    fn whole_pixel(capture: usize, pixel: usize, value_e: f64, response: f64) -> Sample {
         let mut taps = [(0usize, 0f32); MAX_TAPS];
-        taps[0] = (pixel, 1.0);
+        let w = 1.0 / response;
+        taps[0] = (pixel, w as f32);
         Sample {
             capture,
-            value_e,
+            value_e: value_e * w,
             taps,
             n_taps: 1,
-            w2: 1.0,
+            w2: w,
+            w2_read: w * w,
             offset_px: [0.0, 0.0],
             position_var_e2: 0.0,
         }
@@ -274,7 +290,13 @@ impl<'a> Chain<'a> {
     /// The LDL^T step for sample `s`: its pivot `d`, forward-solved datum `y`
     /// and forward-solved one `u` (innovation `y - u mu` has variance `d`).
     fn step(&self, s: &Sample, shot_e2: f64, noise: &TrackNoise) -> (f64, f64, f64) {
-        let diag = s.w2 * (shot_e2 + noise.increment_read_var(s.capture)) + s.position_var_e2;
+        let read = noise.increment_read_var(s.capture);
+        let noise_var = if s.w2 == s.w2_read {
+            s.w2 * (shot_e2 + read)
+        } else {
+            s.w2 * shot_e2 + s.w2_read * read
+        };
+        let diag = noise_var + s.position_var_e2;
         // Covariance with the previous sample: only through a read both use,
         // i.e. adjacent captures on a shared pixel (non-destructive).
         let off = match self.prev {
@@ -535,6 +557,7 @@ pub fn reconstruct_own_ramps(
                     k,
                     r * cols + c,
                     charge - inputs.noise.dark_e,
+                    wells.response_at(r, c),
                 ));
             }
             inputs.output(&estimate_track(
@@ -1012,6 +1035,10 @@ pub fn prefer_static_where_consistent(
 /// cumulative charge, `Q_0 = 0`; destructive: each frame's own charge).
 struct Wells<'a> {
     data: ArrayView3<'a, f32>,
+    /// The response map (PRNU), when the stack has one.
+    response: Option<ArrayView2<'a, f32>>,
+    /// The dark-offset map (DSNU), where the frames need it subtracted.
+    dark_offset_e: Option<ArrayView2<'a, f32>>,
     electrons_per_unit: f64,
     /// Quantizer mean offset of reads 1..=N, electrons.
     offset_e: f64,
@@ -1025,8 +1052,15 @@ struct Wells<'a> {
 impl<'a> Wells<'a> {
     fn new(stack: &'a CaptureStack) -> Self {
         let meta = stack.meta();
+        let destructive = meta.mode == ReadMode::Destructive;
         Wells {
             data: stack.data().view(),
+            response: stack.maps().response(),
+            // see crate::pixel_maps: only destructive frames stored with CDS keep it
+            dark_offset_e: stack
+                .maps()
+                .dark_offset_e()
+                .filter(|_| destructive && meta.cds_applied),
             electrons_per_unit: stack.electrons_per_unit(),
             offset_e: if meta.cds_applied {
                 meta.adc_offset_e()
@@ -1049,7 +1083,16 @@ impl<'a> Wells<'a> {
         } else {
             0.0
         };
-        (f64::from(self.data[[frame, r, c]]) - base) * self.electrons_per_unit - self.offset_e
+        let dark_offset = self.dark_offset_e.map_or(0.0, |o| f64::from(o[[r, c]]));
+        (f64::from(self.data[[frame, r, c]]) - base) * self.electrons_per_unit
+            - self.offset_e
+            - dark_offset
+    }
+
+    /// Pixel `(r, c)`'s response, 1 without a map.
+    #[inline]
+    fn response_at(&self, r: usize, c: usize) -> f64 {
+        self.response.map_or(1.0, |g| f64::from(g[[r, c]]))
     }
 
     /// The charge a pixel collected during `capture` (1-based).
@@ -1100,7 +1143,7 @@ fn make_sample(
         [(c0, 1.0 - fc), (c0 + 1.0, fc)]
     };
     let mut value = 0.0;
-    let mut w2 = 0.0;
+    let (mut w2, mut w2_read) = (0.0, 0.0);
     for &(rr, wr) in &row_taps {
         if wr == 0.0 {
             continue;
@@ -1116,10 +1159,14 @@ fn make_sample(
             if wells.at(k, ri, ci) >= saturation_e {
                 return None;
             }
-            let w = wr * wc;
-            value += f64::from(w) * (wells.increment(k, ri, ci) - noise.dark_e);
-            w2 += f64::from(w) * f64::from(w);
-            taps[n_taps] = (ri * wells.cols + ci, w);
+            let w = f64::from(wr * wc);
+            // over the pixel's response (1 without a map: the same bits)
+            let g = wells.response_at(ri, ci);
+            let wg = w / g;
+            value += wg * (wells.increment(k, ri, ci) - noise.dark_e);
+            w2 += w * wg;
+            w2_read += wg * wg;
+            taps[n_taps] = (ri * wells.cols + ci, wg as f32);
             n_taps += 1;
         }
     }
@@ -1129,6 +1176,7 @@ fn make_sample(
         taps,
         n_taps,
         w2,
+        w2_read,
         offset_px: [pr - point_r, pc - point_c],
         position_var_e2: 0.0,
     })

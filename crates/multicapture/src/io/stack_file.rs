@@ -19,6 +19,9 @@
 //!   levels), `electrons_per_level_per_capture` and `motion`. A dense motion
 //!   truth (`{"kind": "field", "file": ...}`) names `NAME.motion.npy`, f32
 //!   `(N, rows, cols, 2)`.
+//! - A stack with fixed-pattern maps ([`crate::pixel_maps`]) has
+//!   `pixel_maps` in its sidecar: `response` names `NAME.prnu.npy` and
+//!   `dark_offset_e` names `NAME.dsnu.npy`, f32 `(rows, cols)` each.
 //!
 //! Other sources, each with an explicit sidecar (`--meta FILE.json`):
 //! a multi-page TIFF (one page per frame, 8/16-bit unsigned or float pages,
@@ -37,7 +40,10 @@ use super::image_file::{
     extension, png_dimensions, read_npy_f32_dim, read_png, read_tiff_pages, tiff_decoder,
 };
 use crate::error::{Error, Result};
-use crate::stack::{CaptureStack, FORMAT_NAME, FORMAT_VERSION, MotionTruth, StackMeta};
+use crate::pixel_maps::PixelMaps;
+use crate::stack::{
+    CaptureStack, FORMAT_NAME, FORMAT_VERSION, MotionTruth, PixelMapFiles, StackMeta,
+};
 
 /// A stack read from disk, with the simulator's ground truth when present.
 #[derive(Debug, Clone)]
@@ -212,12 +218,17 @@ pub fn read_stack(path: &Path, meta: Option<&Path>) -> Result<LoadedStack> {
         Source::Folder(p) => read_folder_frames(p)?,
     };
     let truth_section = meta.truth.clone();
+    let map_files = meta.pixel_maps.clone();
     let stack = CaptureStack::new(data, meta).map_err(|e| match e {
         Error::InvalidStack(msg) => Error::InvalidStack(format!("{}: {msg}", data_path.display())),
         other => other,
     })?;
     let (n, rows, cols) = (stack.captures(), stack.rows(), stack.cols());
     let base = sidecar.parent().unwrap_or_else(|| Path::new(""));
+    let stack = match map_files {
+        Some(files) => stack.with_maps(read_pixel_maps(base, &files, (rows, cols))?)?,
+        None => stack,
+    };
     let mut loaded = LoadedStack {
         stack,
         truth: None,
@@ -265,6 +276,56 @@ pub fn read_stack(path: &Path, meta: Option<&Path>) -> Result<LoadedStack> {
         loaded.motion_field = Some(field);
     }
     Ok(loaded)
+}
+
+/// The maps a sidecar's `pixel_maps` names (relative to `base`), each f32
+/// `(rows, cols)` of the frames' size. A named file that does not exist is
+/// an error: the estimators would give other numbers without it.
+fn read_pixel_maps(
+    base: &Path,
+    files: &PixelMapFiles,
+    (rows, cols): (usize, usize),
+) -> Result<PixelMaps> {
+    let read = |name: &Option<String>, field: &str| -> Result<Option<Array2<f32>>> {
+        let Some(name) = name else {
+            return Ok(None);
+        };
+        let p = base.join(name);
+        if !p.exists() {
+            return Err(Error::format(
+                &p,
+                format!(
+                    "the sidecar's pixel_maps.{field} names this file, which does not exist (remove the field to read the stack without the map)"
+                ),
+            ));
+        }
+        let map = read_npy_f32_dim::<Ix2>(&p, "(rows, cols)")?;
+        if map.dim() != (rows, cols) {
+            return Err(Error::format(
+                &p,
+                format!(
+                    "pixel map is {}x{} but the frames are {rows}x{cols}; they must be the same size",
+                    map.nrows(),
+                    map.ncols()
+                ),
+            ));
+        }
+        Ok(Some(map))
+    };
+    let response = read(&files.response, "response")?;
+    let offset = read(&files.dark_offset_e, "dark_offset_e")?;
+    PixelMaps::new(response, offset).map_err(|e| {
+        Error::format(
+            base.join(
+                files
+                    .response
+                    .as_deref()
+                    .or(files.dark_offset_e.as_deref())
+                    .unwrap_or_default(),
+            ),
+            e.to_string(),
+        )
+    })
 }
 
 /// The longest sidecar we read, bytes: a sidecar with a truth path of one
@@ -582,11 +643,24 @@ pub fn write_stack_with_motion(
             meta.truth = None;
         }
     }
+    let maps = stack.maps();
+    let response_path = companion_path(npy_path, "prnu");
+    let offset_path = companion_path(npy_path, "dsnu");
+    meta.pixel_maps = (!maps.is_empty()).then(|| PixelMapFiles {
+        response: maps.response().map(|_| file_name(&response_path)),
+        dark_offset_e: maps.dark_offset_e().map(|_| file_name(&offset_path)),
+    });
     let json = serde_json::to_string_pretty(&meta)
         .map_err(|e| Error::format(sidecar_path(npy_path), format!("serializing sidecar: {e}")))?;
 
-    let mut staged: Vec<StagedFile> = Vec::with_capacity(4);
+    let mut staged: Vec<StagedFile> = Vec::with_capacity(6);
     staged.push(stage_npy(npy_path, &stack.data().as_standard_layout())?);
+    if let Some(g) = maps.response() {
+        staged.push(stage_npy(&response_path, &g)?);
+    }
+    if let Some(o) = maps.dark_offset_e() {
+        staged.push(stage_npy(&offset_path, &o)?);
+    }
     if let Some(img) = truth {
         staged.push(stage_npy(&truth_path, img)?);
         if let Some(field) = motion_field {
@@ -638,6 +712,8 @@ mod tests {
             electrons_per_level_per_capture: 7.5,
             motion,
             border_px: None,
+            gain_e_per_dv: None,
+            read_noise_e: None,
         });
         m
     }
@@ -1173,5 +1249,49 @@ mod tests {
         let max = l.stack.data().iter().fold(0.0f32, |m, &v| m.max(v));
         assert_eq!(max, 255.0);
         assert!(l.stack.data().iter().all(|v| v.fract() == 0.0));
+    }
+
+    /// Fixed-pattern maps travel with the stack: written beside it, named in
+    /// the sidecar, read back the same; a named map that is missing or of
+    /// the wrong size is an error naming the file.
+    #[test]
+    fn pixel_maps_round_trip() {
+        use crate::pixel_maps::PixelMaps;
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("s.npy");
+        let g = Array2::from_shape_fn((4, 6), |(r, c)| 1.0 + 0.01 * (r as f32 - c as f32));
+        let o = Array2::from_shape_fn((4, 6), |(r, c)| (r * 6 + c) as f32 - 7.5);
+        let maps = PixelMaps::new(Some(g.clone()), Some(o.clone())).unwrap();
+        let stack = CaptureStack::new(frames(5, 4, 6), meta())
+            .unwrap()
+            .with_maps(maps.clone())
+            .unwrap();
+        write_stack(&p, &stack, None).unwrap();
+        assert_eq!(
+            files_in(dir.path()),
+            vec!["s.dsnu.npy", "s.json", "s.npy", "s.prnu.npy"]
+        );
+        let l = read_stack(&p, None).unwrap();
+        assert_eq!(l.stack.maps(), &maps);
+        let v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.path().join("s.json")).unwrap())
+                .unwrap();
+        assert_eq!(v["pixel_maps"]["response"], "s.prnu.npy");
+        assert_eq!(v["pixel_maps"]["dark_offset_e"], "s.dsnu.npy");
+        // without maps the sidecar has no section
+        let q = dir.path().join("t.npy");
+        write_stack(&q, &stack.clone().without_maps(), None).unwrap();
+        assert!(read_stack(&q, None).unwrap().stack.maps().is_empty());
+        // a wrong size, then a missing file
+        ndarray_npy::write_npy(dir.path().join("s.prnu.npy"), &Array2::<f32>::ones((3, 6)))
+            .unwrap();
+        let e = read_stack(&p, None).unwrap_err().to_string();
+        assert!(e.contains("s.prnu.npy") && e.contains("3x6"), "{e}");
+        std::fs::remove_file(dir.path().join("s.prnu.npy")).unwrap();
+        let e = read_stack(&p, None).unwrap_err().to_string();
+        assert!(
+            e.contains("s.prnu.npy") && e.contains("pixel_maps.response"),
+            "{e}"
+        );
     }
 }

@@ -46,6 +46,7 @@ mod tests;
 
 use ndarray::{Array2, Array4, Axis};
 
+pub use crate::pixel_maps::FixedPatternConfig;
 pub use charts::Chart;
 pub use motion::{
     MotionSpec, SampledMotion, mean_positions, positions, read_path_csv, sample_motion,
@@ -108,6 +109,9 @@ impl SimConfig {
 pub struct Simulation {
     /// The stack; its sidecar's `truth` holds the motion (`image` is left
     /// empty for the writer to fill in with the truth image's file name).
+    /// It carries the sensor's fixed-pattern maps, when the configuration
+    /// has any ([`CaptureStack::maps`]; [`CaptureStack::without_maps`] to
+    /// withhold them).
     pub stack: CaptureStack<'static>,
     /// The (masked) scene seen by the sensor at the first capture's mean
     /// position (mean pose), in scene levels, `(rows, cols)`.
@@ -321,7 +325,8 @@ fn expose(
         motion,
         substeps: sensor.substeps,
     };
-    let q = sensor::integrate(&exposure, sensor, progress)?;
+    let maps = sensor.fpn.draw(window.rows, window.cols)?;
+    let q = sensor::integrate(&exposure, sensor, &maps, progress)?;
     let dig = sensor::digitize(q, sensor)?;
 
     // Truth: the scene at the first capture's mean pose.
@@ -371,14 +376,17 @@ fn expose(
         adc_rounding: dig.rounding,
         adc_clips: dig.clips,
         dark_current_e_per_s: sensor.dark_current_e_per_s,
+        pixel_maps: None,
         truth: Some(Truth {
             image: String::new(),
             electrons_per_level_per_capture: sensor.electrons_per_level(),
             motion: truth_motion,
             border_px: border,
+            gain_e_per_dv: None,
+            read_noise_e: None,
         }),
     };
-    let stack = CaptureStack::new(dig.data, meta)?;
+    let stack = CaptureStack::new(dig.data, meta)?.with_maps(maps)?;
     Ok(Simulation {
         stack,
         truth,

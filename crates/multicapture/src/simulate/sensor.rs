@@ -20,6 +20,12 @@
 //!    is inside `read_noise_e`) and `Q_0 = 0`;
 //! 6. ADC (see [`AdcGain`]).
 //!
+//! Fixed-pattern noise ([`SensorConfig::fpn`], [`crate::pixel_maps`]):
+//! the photo-electron mean of step 1 is multiplied by the pixel's response
+//! (PRNU; dark current is not), and the pixel's dark offset (DSNU) is added
+//! to every read of step 4, the reset read included, so CDS cancels it in
+//! non-destructive stacks and it stays in destructive frames.
+//!
 //! The paper multiplies `Q` by `q = 1.6e-19` before `floor(255 * Q /
 //! max(Q))`: a common scale factor that cancels, so we stay in electrons; the
 //! noise-free checker run reproduces the reference `Q.npy` bit for bit (a
@@ -41,6 +47,7 @@ use rayon::prelude::*;
 use super::motion::SampledMotion;
 use super::scene::sample_bilinear;
 use crate::error::{Error, Result};
+use crate::pixel_maps::{FixedPatternConfig, PixelMaps};
 use crate::progress::Progress;
 use crate::stack::{AdcRounding, ReadMode, Units};
 
@@ -98,6 +105,8 @@ pub struct SensorConfig {
     pub substeps: usize,
     /// Seed of every random draw.
     pub seed: u64,
+    /// Fixed-pattern noise (EMVA 1288's PRNU and DSNU), with its own seed.
+    pub fpn: FixedPatternConfig,
 }
 
 impl Default for SensorConfig {
@@ -116,6 +125,7 @@ impl Default for SensorConfig {
             mode: ReadMode::Nondestructive,
             substeps: 1,
             seed: 0,
+            fpn: FixedPatternConfig::default(),
         }
     }
 }
@@ -191,7 +201,7 @@ impl SensorConfig {
         if self.substeps == 0 {
             return Err(Error::param("substeps", "0; valid: 1 or more"));
         }
-        Ok(())
+        self.fpn.validate()
     }
 }
 
@@ -328,6 +338,7 @@ impl Exposure<'_> {
 pub(crate) fn integrate(
     exp: &Exposure<'_>,
     cfg: &SensorConfig,
+    maps: &PixelMaps,
     progress: &dyn Progress,
 ) -> Result<Array3<f64>> {
     let n = cfg.captures;
@@ -335,7 +346,10 @@ pub(crate) fn integrate(
     let e_per_level = cfg.electrons_per_level();
     let dark = cfg.dark_electrons();
     let max_level = exp.max_level();
-    let max_mu = max_level * e_per_level + dark;
+    let max_response = maps
+        .response()
+        .map_or(1.0, |g| g.iter().fold(1.0f64, |m, &v| m.max(f64::from(v))));
+    let max_mu = max_level * e_per_level * max_response + dark;
     if max_mu >= Poisson::<f64>::MAX_LAMBDA {
         return Err(Error::param(
             "photons-per-level",
@@ -366,6 +380,12 @@ pub(crate) fn integrate(
                 }
             });
     }
+    // The dark offset is in every read, the reset read included, so CDS
+    // cancels it in non-destructive reads (crate::pixel_maps).
+    let offset = maps.dark_offset_e();
+    if nondestructive && let Some(o) = offset {
+        reset.zip_mut_with(&o, |v, &o| *v += f64::from(o));
+    }
     progress.start("simulating", n as u64);
     for k in 1..=n {
         let mut frame = data.index_axis_mut(Axis(0), k);
@@ -378,7 +398,12 @@ pub(crate) fn integrate(
             .for_each(|(i, ((mut out, mut well_row), reset_row))| {
                 let mut rng = noise.then(|| stream(cfg.seed, k, i));
                 for j in 0..cols {
-                    let mu = exp.level(k - 1, i, j) * e_per_level + dark;
+                    let photo = exp.level(k - 1, i, j) * e_per_level;
+                    let mu = match maps.response() {
+                        Some(g) => photo * f64::from(g[[i, j]]) + dark,
+                        None => photo + dark,
+                    };
+                    let o = offset.map_or(0.0, |o| f64::from(o[[i, j]]));
                     let (x, v) = match rng.as_mut() {
                         Some(rng) => {
                             let x = poisson(rng, mu);
@@ -390,7 +415,13 @@ pub(crate) fn integrate(
                     out[j] = if nondestructive {
                         let s = clip(well_row[j] + x);
                         well_row[j] = s;
-                        (s + v) - reset_row[j]
+                        if offset.is_some() {
+                            (s + o + v) - reset_row[j]
+                        } else {
+                            (s + v) - reset_row[j]
+                        }
+                    } else if offset.is_some() {
+                        clip(x) + o + v
                     } else {
                         clip(x) + v
                     };
