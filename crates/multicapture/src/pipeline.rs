@@ -189,6 +189,29 @@ pub struct ReconstructOutput {
     /// The paper's interval motion field, when the paper's matcher or its
     /// oracle (`realMVF`) made one.
     pub paper_field: Option<MotionField>,
+    /// Wall-clock time of each stage that ran, in order.
+    pub timings: Vec<StageTime>,
+}
+
+/// Wall-clock time of one stage of [`reconstruct`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StageTime {
+    /// `"motion"` (the motion stage), `"estimate"` (the estimator, with its
+    /// fallbacks) or, for the paper's estimator, `"motion + estimate"`.
+    pub stage: &'static str,
+    /// Seconds.
+    pub seconds: f64,
+}
+
+/// Runs `f`, appending its wall-clock time to `timings` as `stage`.
+fn timed<T>(timings: &mut Vec<StageTime>, stage: &'static str, f: impl FnOnce() -> T) -> T {
+    let start = std::time::Instant::now();
+    let out = f();
+    timings.push(StageTime {
+        stage,
+        seconds: start.elapsed().as_secs_f64(),
+    });
+    out
 }
 
 /// About how much memory [`reconstruct`] needs for `stack` with `opts`,
@@ -246,11 +269,17 @@ fn reconstruct_unchecked(
     opts: &ReconstructOptions,
     progress: &dyn Progress,
 ) -> Result<ReconstructOutput> {
+    let mut timings = Vec::new();
     let per_pixel = |e: PixelEstimator| -> Result<ReconstructOutput> {
+        let mut timings = Vec::new();
+        let reconstruction = timed(&mut timings, "estimate", || {
+            reconstruct_pixels(stack, e, progress)
+        })?;
         Ok(ReconstructOutput {
-            reconstruction: reconstruct_pixels(stack, e, progress)?,
+            reconstruction,
             displacement: None,
             paper_field: None,
+            timings,
         })
     };
     match (opts.estimator, opts.motion) {
@@ -261,30 +290,32 @@ fn reconstruct_unchecked(
         (EstimatorKind::Blue, motion) => {
             // with estimated motion, where it chose local trajectories
             let mut local_mask = None;
-            let (displacement, paper_field) = match motion {
-                MotionMethod::Paper => {
-                    let field = paper_block_match_stack(stack, progress)?;
-                    (field_displacement(&field, stack.captures()), Some(field))
-                }
-                MotionMethod::Oracle => match paper_oracle_field(stack) {
-                    // The paper's perfect vectors where they exist (global
-                    // whole-pixel motion): the same tracks as the paper's
-                    // estimator gets.
-                    Ok(field) => (field_displacement(&field, stack.captures()), Some(field)),
-                    Err(_) => (truth_displacement(stack, truth_field)?, None),
-                },
-                MotionMethod::Auto => {
-                    check_auto_size(stack)?;
-                    let auto = crate::motion::auto::estimate_motion(
-                        stack,
-                        &crate::motion::auto::AutoMotionOptions::default(),
-                        progress,
-                    )?;
-                    local_mask = Some(auto.local_mask);
-                    (auto.displacement, None)
-                }
-                MotionMethod::None => unreachable!("handled above"),
-            };
+            let (displacement, paper_field) = timed(&mut timings, "motion", || -> Result<_> {
+                Ok(match motion {
+                    MotionMethod::Paper => {
+                        let field = paper_block_match_stack(stack, progress)?;
+                        (field_displacement(&field, stack.captures()), Some(field))
+                    }
+                    MotionMethod::Oracle => match paper_oracle_field(stack) {
+                        // The paper's perfect vectors where they exist (global
+                        // whole-pixel motion): the same tracks as the paper's
+                        // estimator gets.
+                        Ok(field) => (field_displacement(&field, stack.captures()), Some(field)),
+                        Err(_) => (truth_displacement(stack, truth_field)?, None),
+                    },
+                    MotionMethod::Auto => {
+                        check_auto_size(stack)?;
+                        let auto = crate::motion::auto::estimate_motion(
+                            stack,
+                            &crate::motion::auto::AutoMotionOptions::default(),
+                            progress,
+                        )?;
+                        local_mask = Some(auto.local_mask);
+                        (auto.displacement, None)
+                    }
+                    MotionMethod::None => unreachable!("handled above"),
+                })
+            })?;
             // The jump test with every motion, the truth included: true
             // motion says where a point is, not whether it is visible there
             // (a moving object covers the background behind its leading edge).
@@ -292,29 +323,33 @@ fn reconstruct_unchecked(
                 jump_sigma: Some(JUMP_SIGMA),
                 ..TrackedOptions::default()
             };
-            let mut reconstruction =
-                reconstruct_tracked(stack, displacement.view(), &tracked, progress)?;
-            // estimated motion (the mask of its local choices is there)
-            if let Some(local) = &local_mask {
-                own_ramp_where_track_fails(
-                    stack,
-                    &mut reconstruction,
-                    displacement.view(),
-                    &tracked,
-                    TRACK_FIT_SIGMA,
-                    local,
-                )?;
-                let fixed = reconstruct_own_ramps(stack, &tracked, progress)?;
-                prefer_static_where_consistent(
-                    &mut reconstruction,
-                    &fixed,
-                    &StaticPreference::default(),
-                );
-            }
+            let reconstruction = timed(&mut timings, "estimate", || -> Result<_> {
+                let mut reconstruction =
+                    reconstruct_tracked(stack, displacement.view(), &tracked, progress)?;
+                // estimated motion (the mask of its local choices is there)
+                if let Some(local) = &local_mask {
+                    own_ramp_where_track_fails(
+                        stack,
+                        &mut reconstruction,
+                        displacement.view(),
+                        &tracked,
+                        TRACK_FIT_SIGMA,
+                        local,
+                    )?;
+                    let fixed = reconstruct_own_ramps(stack, &tracked, progress)?;
+                    prefer_static_where_consistent(
+                        &mut reconstruction,
+                        &fixed,
+                        &StaticPreference::default(),
+                    );
+                }
+                Ok(reconstruction)
+            })?;
             Ok(ReconstructOutput {
                 reconstruction,
                 displacement: Some(displacement),
                 paper_field,
+                timings,
             })
         }
         (EstimatorKind::Paper, motion) => {
@@ -348,14 +383,17 @@ fn reconstruct_unchecked(
                     ));
                 }
             };
-            let out = paper_pipeline(
-                q.view(),
-                paper_motion,
-                meta.tau_s,
-                meta.read_noise_e,
-                1.0 / meta.gain_e_per_dv,
-                progress,
-            )?;
+            // the paper's matcher and estimator run as one pipeline
+            let out = timed(&mut timings, "motion + estimate", || {
+                paper_pipeline(
+                    q.view(),
+                    paper_motion,
+                    meta.tau_s,
+                    meta.read_noise_e,
+                    1.0 / meta.gain_e_per_dv,
+                    progress,
+                )
+            })?;
             let displacement = (motion != MotionMethod::None)
                 .then(|| displacement_from_tracks(&out.tracks, stack.captures(), rows, cols));
             let image_dv = out.image.mapv(|v| v as f32);
@@ -373,6 +411,7 @@ fn reconstruct_unchecked(
                 },
                 displacement,
                 paper_field: (motion != MotionMethod::None).then_some(out.field),
+                timings,
             })
         }
     }

@@ -4,6 +4,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use multicapture::reproduce::motion::{MotionConfig, run_motion};
+use multicapture::reproduce::robustness::{RobustnessConfig, read_peer_results, run_robustness};
 use multicapture::reproduce::{Table1Config, run_table1};
 
 use crate::progress::TerminalProgress;
@@ -30,6 +31,46 @@ pub enum Experiment {
     /// single capture and none + blue, PASS/FAIL targets. Writes table.md,
     /// table.json and PNG panels.
     Motion(MotionArgs),
+    /// Is the default safe where the model of motion does not hold? Real
+    /// video used as a changing scene (DATA/video/, at 30 and 5 photons per
+    /// level) and synthetic motions at 5 photons per level: PSNR, RMSE,
+    /// z-std, the changing pixels' MSE and EPE of auto + blue against the
+    /// oracle, liu, first, last and none + blue (and the optical-flow peer
+    /// of bench/flow_merge.py, with --peer), PASS/FAIL targets. Writes
+    /// table.md and table.json.
+    Robustness(RobustnessArgs),
+}
+
+/// Flags of `reproduce robustness`.
+#[derive(clap::Args)]
+pub struct RobustnessArgs {
+    /// The data folder: holds video/ (the sequences), lena.png and cameraman.png.
+    #[arg(long, value_name = "DIR")]
+    pub data: PathBuf,
+    /// Run seeds 1..=K and report mean and std over them.
+    #[arg(long, default_value_t = 3, value_name = "K")]
+    pub seeds: u64,
+    /// Output folder (created if missing).
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
+    /// Only the video cells or only the synthetic ones.
+    #[arg(long, value_parser = ["video", "synthetic"])]
+    pub only: Option<String>,
+    /// Only these sequences (folder names under DATA/video; repeat or comma-separate).
+    #[arg(long, value_name = "NAME", value_delimiter = ',')]
+    pub sequence: Vec<String>,
+    /// Light levels of the video cells, photons per level per capture.
+    #[arg(long, value_name = "P,...", value_delimiter = ',', default_values_t = [30.0, 5.0])]
+    pub photons: Vec<f64>,
+    /// Also write every stack into OUT/stacks (for bench/flow_merge.py).
+    #[arg(long)]
+    pub stacks: bool,
+    /// The peer's results (bench/flow_merge.py --out FILE), shown beside ours.
+    #[arg(long, value_name = "FILE.json")]
+    pub peer: Option<PathBuf>,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
 }
 
 /// Flags of `reproduce motion`.
@@ -74,7 +115,51 @@ pub fn run(args: Args) -> Result<()> {
     match args.experiment {
         Experiment::Table1(a) => table1(a),
         Experiment::Motion(a) => motion(a),
+        Experiment::Robustness(a) => robustness(a),
     }
+}
+
+fn robustness(args: RobustnessArgs) -> Result<()> {
+    if args.out.exists() && !args.out.is_dir() {
+        anyhow::bail!("--out {}: exists and is not a folder", args.out.display());
+    }
+    let mut cfg = RobustnessConfig::standard(&args.data, args.seeds);
+    cfg.video_photons = args.photons.clone();
+    match args.only.as_deref() {
+        Some("video") => cfg.cases.clear(),
+        Some("synthetic") => cfg.videos.clear(),
+        _ => {}
+    }
+    if !args.sequence.is_empty() {
+        let known: Vec<&str> = cfg.videos.iter().map(|v| v.name).collect();
+        for s in &args.sequence {
+            if !known.contains(&s.as_str()) {
+                anyhow::bail!("--sequence {s}: unknown; valid: {}", known.join(", "));
+            }
+        }
+        cfg.videos
+            .retain(|v| args.sequence.iter().any(|s| s == v.name));
+    }
+    if let Some(p) = &args.peer {
+        cfg.peer = Some(read_peer_results(p)?);
+    }
+    if args.stacks {
+        cfg.stacks_dir = Some(args.out.join("stacks"));
+    }
+    let progress = TerminalProgress::new(args.quiet);
+    let report = run_robustness(&cfg, &progress)?;
+    report
+        .write(&args.out)
+        .with_context(|| format!("writing into {}", args.out.display()))?;
+    if !args.quiet {
+        let (pass, total) = report.target_counts();
+        eprintln!(
+            "wrote {} and {}; targets: {pass} of {total} pass",
+            args.out.join("table.md").display(),
+            args.out.join("table.json").display()
+        );
+    }
+    Ok(())
 }
 
 fn motion(args: MotionArgs) -> Result<()> {

@@ -48,6 +48,7 @@
 //! also the first interval in which the perfect field moves.
 
 pub mod motion;
+pub mod robustness;
 
 use std::path::{Path, PathBuf};
 
