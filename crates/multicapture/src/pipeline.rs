@@ -10,17 +10,15 @@
 //! | `--estimator` | motion used | what it is |
 //! |---|---|---|
 //! | `first`, `last`, `liu` | none (per pixel) | single captures; Liu & El Gamal |
-//! | `blue` | none, paper, oracle, auto | the optimal tracked estimator ([`crate::estimate::tracked`]), jump test on ([`JUMP_SIGMA`]); with auto, the pixel's own ramp where a local track fails its fit ([`TRACK_FIT_SIGMA`]) and where the data cannot tell motion from none |
+//! | `blue` | none, paper, oracle, auto | the optimal tracked estimator ([`crate::estimate::tracked`]), jump test on ([`JUMP_SIGMA`]); with auto, combined with the pixel's own ramp and, where the stack supports it better, replaced by a per-pixel estimate ([`crate::estimate::fallback`]) |
 //! | `paper` | none, paper, oracle | the paper's `qModifier` + (2.2.15), faithful |
 
 use ndarray::{Array3, Array4, ArrayView4};
 
 use crate::error::{Error, Result};
+use crate::estimate::fallback::{Choice, FallbackOptions, reconstruct_with_fallback};
 use crate::estimate::paper::{PaperMotion, paper_pipeline};
-use crate::estimate::tracked::{
-    StaticPreference, TrackedOptions, own_ramp_where_track_fails, prefer_static_where_consistent,
-    reconstruct_own_ramps, reconstruct_tracked,
-};
+use crate::estimate::tracked::{TrackedOptions, reconstruct_tracked};
 use crate::estimate::{PixelEstimator, Reconstruction, reconstruct_pixels};
 use crate::motion::{MotionField, oracle};
 use crate::progress::Progress;
@@ -41,29 +39,20 @@ use crate::tracks::Track;
 /// (tested from the second sample) 42.56 / 42.74 / 42.06 dB.
 pub const JUMP_SIGMA: f64 = 4.0;
 
-/// With estimated motion, a track whose goodness of fit is beyond this many
-/// standard deviations of its chi-square gives way to the pixel's own ramp
-/// where that fits ([`own_ramp_where_track_fails`]): a false alarm about
-/// once per 1000 correct 16-capture tracks, and even then only a cost in
-/// precision (the ramp is unbiased up to its first change of surface).
+/// With estimated motion, a local trajectory's track whose goodness of fit
+/// is beyond this many standard deviations of its chi-square (also with its
+/// samples corrected for their nearest-pixel offsets) gives way to the
+/// pixel's own ramp ([`crate::estimate::tracked::own_ramp_where_track_fails`],
+/// run by [`crate::estimate::fallback`]): a false alarm about once per 1000
+/// correct 16-capture tracks, and even then only a cost in precision.
 ///
 /// The case it is for: a background point just ahead of a moving object,
-/// whose local choice of motion took the object's trajectory (in the
-/// motion stage's group means the two are alike there), so that its track
-/// runs over the background ahead and crosses its edges. On `reproduce
-/// motion`'s object case (100x100, seeds 1-3, with the motion stage's
-/// per-capture whole-pixel choice in place) auto + blue gains +0.20 / +1.52
-/// / +0.84 dB on dead-leaves, +0.52 / +0.44 / +0.24 on cameraman and +0.87
-/// / +0.94 / +0.93 on lena; on the same object moving continuously
-/// (`--substeps 8`, seed 1) +0.15 / +0.18 / +0.41.
-///
-/// Only pixels on local trajectories are tested. On the global model a
-/// track that fails is one read between pixels, and its second test
-/// (samples corrected for their nearest-pixel offsets) is first order
-/// only; tested everywhere, `reproduce motion --seeds 6` moved shake on lena
-/// by -0.18 dB (others +0.0 to +0.46) and `reproduce table1`'s auto + blue
-/// by -0.02 to -0.06 dB (whole-pixel global motion, where the tracks are
-/// right).
+/// whose local choice of motion took the object's trajectory (in the motion
+/// stage's group means the two are alike there), so that its track runs
+/// over the background ahead and crosses its edges: a band too thin for the
+/// fallback's windows. Only pixels on local trajectories are tested: on the
+/// global model a track that fails is one read between pixels, and the
+/// second test is first order only.
 pub const TRACK_FIT_SIGMA: f64 = 4.0;
 
 /// Where the motion comes from.
@@ -191,6 +180,9 @@ pub struct ReconstructOutput {
     pub paper_field: Option<MotionField>,
     /// Wall-clock time of each stage that ran, in order.
     pub timings: Vec<StageTime>,
+    /// With auto motion, which candidate each pixel took
+    /// ([`crate::estimate::fallback`]).
+    pub choice: Option<Choice>,
 }
 
 /// Wall-clock time of one stage of [`reconstruct`].
@@ -280,6 +272,7 @@ fn reconstruct_unchecked(
             displacement: None,
             paper_field: None,
             timings,
+            choice: None,
         })
     };
     match (opts.estimator, opts.motion) {
@@ -290,6 +283,7 @@ fn reconstruct_unchecked(
         (EstimatorKind::Blue, motion) => {
             // with estimated motion, where it chose local trajectories
             let mut local_mask = None;
+            let mut choice = None;
             let (displacement, paper_field) = timed(&mut timings, "motion", || -> Result<_> {
                 Ok(match motion {
                     MotionMethod::Paper => {
@@ -324,32 +318,29 @@ fn reconstruct_unchecked(
                 ..TrackedOptions::default()
             };
             let reconstruction = timed(&mut timings, "estimate", || -> Result<_> {
-                let mut reconstruction =
-                    reconstruct_tracked(stack, displacement.view(), &tracked, progress)?;
-                // estimated motion (the mask of its local choices is there)
-                if let Some(local) = &local_mask {
-                    own_ramp_where_track_fails(
+                // estimated motion: the track where the stack supports it,
+                // a per-pixel estimate where it does not
+                if motion == MotionMethod::Auto {
+                    let (rec, c) = reconstruct_with_fallback(
                         stack,
-                        &mut reconstruction,
                         displacement.view(),
+                        local_mask.as_ref(),
                         &tracked,
-                        TRACK_FIT_SIGMA,
-                        local,
+                        &FallbackOptions::default(),
+                        progress,
                     )?;
-                    let fixed = reconstruct_own_ramps(stack, &tracked, progress)?;
-                    prefer_static_where_consistent(
-                        &mut reconstruction,
-                        &fixed,
-                        &StaticPreference::default(),
-                    );
+                    choice = Some(c);
+                    Ok(rec)
+                } else {
+                    reconstruct_tracked(stack, displacement.view(), &tracked, progress)
                 }
-                Ok(reconstruction)
             })?;
             Ok(ReconstructOutput {
                 reconstruction,
                 displacement: Some(displacement),
                 paper_field,
                 timings,
+                choice,
             })
         }
         (EstimatorKind::Paper, motion) => {
@@ -412,6 +403,7 @@ fn reconstruct_unchecked(
                 displacement,
                 paper_field: (motion != MotionMethod::None).then_some(out.field),
                 timings,
+                choice: None,
             })
         }
     }

@@ -199,6 +199,8 @@ fn job(stack: &Path, dir: &Path, format: &str, write: &[String]) -> Job {
         kept: beside("kept"),
         motion_field: beside("motion-field"),
         preview: beside("preview"),
+        choice: None,
+        timings: false,
     }
 }
 

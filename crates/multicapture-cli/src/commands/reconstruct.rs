@@ -43,7 +43,7 @@ pub struct Args {
     /// Batch mode: reconstruct every stack given into DIR/NAME.EXT (EXT
     /// from --format); a stack that fails is reported and the rest are done;
     /// the exit status is 1 if any failed.
-    #[arg(long, value_name = "DIR", conflicts_with_all = ["out", "variance", "chi2", "kept", "motion_field", "preview"])]
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["out", "variance", "chi2", "kept", "motion_field", "choice", "preview"])]
     pub out_dir: Option<PathBuf>,
     /// With --out-dir: the image format, exr, tif, npy or png.
     #[arg(long, default_value = "exr", requires = "out_dir")]
@@ -71,9 +71,18 @@ pub struct Args {
     /// capture k, relative to (row, col), as (drow, dcol); NaN = off the sensor.
     #[arg(long, value_name = "FILE.npy")]
     pub motion_field: Option<PathBuf>,
+    /// Write which candidate each pixel took, .npy u8 (auto motion only): 0
+    /// the track combined with the pixel's own ramp, 1 the own ramp to its
+    /// first jump, 2 the static ramp, 3 the first capture, 4 and 5 the early
+    /// ramps over 2 and 4 captures.
+    #[arg(long, value_name = "FILE.npy")]
+    pub choice: Option<PathBuf>,
     /// Write an 8-bit tone-mapped preview, .png.
     #[arg(long, value_name = "FILE.png")]
     pub preview: Option<PathBuf>,
+    /// Print the wall-clock time of each stage (motion, estimate) to stderr.
+    #[arg(long)]
+    pub timings: bool,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -123,6 +132,8 @@ pub fn run(args: Args) -> Result<()> {
         kept: args.kept.clone(),
         motion_field: args.motion_field.clone(),
         preview: args.preview.clone(),
+        choice: args.choice.clone(),
+        timings: args.timings,
     };
     let warnings = run_one(&job, args.meta.as_deref(), &opts, args.quiet)?;
     super::print_warnings(&warnings);
@@ -161,6 +172,10 @@ pub struct Job {
     pub motion_field: Option<PathBuf>,
     /// `--preview`.
     pub preview: Option<PathBuf>,
+    /// `--choice`.
+    pub choice: Option<PathBuf>,
+    /// `--timings`: print the stage times.
+    pub timings: bool,
 }
 
 /// Checks one job's paths, reconstructs and writes its outputs (all of them
@@ -180,6 +195,7 @@ pub fn run_one(
         ("--chi2", &job.chi2),
         ("--kept", &job.kept),
         ("--motion-field", &job.motion_field),
+        ("--choice", &job.choice),
     ];
     for (flag, p) in &npy_outputs {
         if let Some(p) = p {
@@ -247,6 +263,11 @@ pub fn run_one(
             rec.kept_reads.len()
         ));
     }
+    if job.timings {
+        for t in &out.timings {
+            eprintln!("{}: {:.3} s", t.stage, t.seconds);
+        }
+    }
 
     if job.variance.is_some() && rec.variance_dv2.is_none() {
         bail!(
@@ -259,6 +280,9 @@ pub fn run_one(
             "--chi2: the {} estimator reports no chi-square (blue does)",
             estimator.name()
         );
+    }
+    if job.choice.is_some() && out.choice.is_none() {
+        bail!("--choice: only auto motion with the blue estimator chooses per pixel");
     }
     if job.motion_field.is_some() && out.displacement.is_none() {
         bail!("--motion-field: no motion field with --motion none or a per-pixel estimator");
@@ -315,6 +339,9 @@ fn write_outputs(job: &Job, out: &pipeline::ReconstructOutput) -> Result<()> {
     }
     if let (Some(t), Some(d)) = (&job.motion_field, &out.displacement) {
         stage(t, |p| image_file::write_npy_f32(p, d))?;
+    }
+    if let (Some(t), Some(c)) = (&job.choice, &out.choice) {
+        stage(t, |p| image_file::write_npy_u8(p, &c.candidate))?;
     }
     if let Some(t) = &job.preview {
         stage(t, |p| image_file::write_preview(p, &rec.image_dv, None))?;

@@ -32,6 +32,7 @@
 //! dof 0. The `first` and `last` baselines ignore saturation (they are what a
 //! camera would deliver).
 
+pub mod fallback;
 pub mod liu;
 pub mod paper;
 pub mod ramp;

@@ -94,13 +94,11 @@
 //! trajectory it is not part of runs over other surfaces in stretches too
 //! short for the jump test.
 //!
-//! # Static where the data cannot tell
+//! # The pixel's own ramp
 //!
-//! [`prefer_static_where_consistent`] (used with estimated motion) keeps a
-//! pixel's own continuous ramp ([`reconstruct_own_ramps`]: up to its first
-//! jump) where it and the neighbours that see the same radiance agree with
-//! the track: in a uniform region motion is unobservable and a track broken
-//! into short segments only adds read noise.
+//! [`reconstruct_own_ramps`] is every pixel's own ramp up to its first jump
+//! (the static estimate up to the first change of what the pixel sees), one
+//! of the candidates [`crate::estimate::fallback`] combines the track with.
 
 use ndarray::{Array2, ArrayView2, ArrayView3, ArrayView4, Axis};
 use rayon::prelude::*;
@@ -157,28 +155,28 @@ impl Default for TrackedOptions {
 
 /// One sample of a track: the charge the point left during one capture.
 #[derive(Debug, Clone, Copy, Default)]
-struct Sample {
+pub(crate) struct Sample {
     /// Capture index, 1-based.
-    capture: usize,
+    pub(crate) capture: usize,
     /// Charge, electrons (weighted sum of the covered pixels' increments).
-    value_e: f64,
+    pub(crate) value_e: f64,
     /// Covered pixels (flat index) and their weights.
-    taps: [(usize, f32); MAX_TAPS],
+    pub(crate) taps: [(usize, f32); MAX_TAPS],
     /// Number of used entries in `taps`.
-    n_taps: usize,
+    pub(crate) n_taps: usize,
     /// Sum of squared weights, each over the response of its pixel: the
     /// factor of the shot-noise variance (the sum of squared weights
     /// without a response map).
-    w2: f64,
+    pub(crate) w2: f64,
     /// Sum of squared weights: the factor of the read-noise variance (each
     /// weight includes its pixel's `1 / response`).
-    w2_read: f64,
+    pub(crate) w2_read: f64,
     /// Where the sample was read relative to the point's position, pixels
     /// (the nearest pixel's offset; 0 for bilinear samples).
-    offset_px: [f32; 2],
+    pub(crate) offset_px: [f32; 2],
     /// Variance (electrons^2) that correcting the sample for `offset_px`
     /// adds; 0 except in [`own_ramp_where_track_fails`]'s second test.
-    position_var_e2: f64,
+    pub(crate) position_var_e2: f64,
 }
 
 impl Sample {
@@ -198,6 +196,18 @@ impl Sample {
             w2_read: w * w,
             offset_px: [0.0, 0.0],
             position_var_e2: 0.0,
+        }
+    }
+
+    /// The sample's noise variance at `shot_e2` shot variance per unit
+    /// weight, electrons^2: shot noise through the response-scaled weights,
+    /// read noise through the plain ones.
+    pub(crate) fn noise_var(&self, shot_e2: f64, noise: &TrackNoise) -> f64 {
+        let read = noise.increment_read_var(self.capture);
+        if self.w2 == self.w2_read {
+            self.w2 * (shot_e2 + read)
+        } else {
+            self.w2 * shot_e2 + self.w2_read * read
         }
     }
 
@@ -226,6 +236,9 @@ pub struct ChainStats {
     pub quad: f64,
     /// Samples used.
     pub len: usize,
+    /// The shot variance per unit weight the sweep's covariance used,
+    /// electrons^2 (the weights of the mean depend on it).
+    pub shot_e2: f64,
 }
 
 impl ChainStats {
@@ -250,20 +263,20 @@ impl ChainStats {
 
 /// The noise numbers a track's covariance needs, electrons^2.
 #[derive(Debug, Clone, Copy)]
-struct TrackNoise {
+pub(crate) struct TrackNoise {
     /// Variance of reads 1..=N.
-    read_var_e2: f64,
+    pub(crate) read_var_e2: f64,
     /// Variance of the reset read.
-    reset_var_e2: f64,
+    pub(crate) reset_var_e2: f64,
     /// Destructive mode: no read shared between captures.
-    destructive: bool,
+    pub(crate) destructive: bool,
     /// Dark charge per capture, electrons (subtracted, and in the shot noise).
-    dark_e: f64,
+    pub(crate) dark_e: f64,
 }
 
 impl TrackNoise {
     /// Read-noise part of `Var(d_k)` of one pixel.
-    fn increment_read_var(&self, capture: usize) -> f64 {
+    pub(crate) fn increment_read_var(&self, capture: usize) -> f64 {
         if self.destructive {
             self.read_var_e2
         } else if capture == 1 {
@@ -290,13 +303,14 @@ impl<'a> Chain<'a> {
     /// The LDL^T step for sample `s`: its pivot `d`, forward-solved datum `y`
     /// and forward-solved one `u` (innovation `y - u mu` has variance `d`).
     fn step(&self, s: &Sample, shot_e2: f64, noise: &TrackNoise) -> (f64, f64, f64) {
-        let read = noise.increment_read_var(s.capture);
-        let noise_var = if s.w2 == s.w2_read {
-            s.w2 * (shot_e2 + read)
-        } else {
-            s.w2 * shot_e2 + s.w2_read * read
-        };
-        let diag = noise_var + s.position_var_e2;
+        let (d, y, u, _) = self.factors(s, shot_e2, noise);
+        (d, y, u)
+    }
+
+    /// [`Chain::step`] with the step's multiplier `l` (`L[k, k-1]` of the
+    /// LDL^T factors; 0 where the sample shares no read with the previous).
+    fn factors(&self, s: &Sample, shot_e2: f64, noise: &TrackNoise) -> (f64, f64, f64, f64) {
+        let diag = s.noise_var(shot_e2, noise) + s.position_var_e2;
         // Covariance with the previous sample: only through a read both use,
         // i.e. adjacent captures on a shared pixel (non-destructive).
         let off = match self.prev {
@@ -311,9 +325,10 @@ impl<'a> Chain<'a> {
                 diag - l * off,
                 s.value_e - l * self.y_prev,
                 1.0 - l * self.u_prev,
+                l,
             )
         } else {
-            (diag, s.value_e, 1.0)
+            (diag, s.value_e, 1.0, 0.0)
         }
     }
 
@@ -341,13 +356,47 @@ impl<'a> Chain<'a> {
 
 /// One O(L) forward sweep (LDL^T of the tridiagonal covariance) over the
 /// samples, for shot variance `shot_e2` per unit weight.
-fn sweep(samples: &[Sample], shot_e2: f64, noise: &TrackNoise) -> ChainStats {
+pub(crate) fn sweep(samples: &[Sample], shot_e2: f64, noise: &TrackNoise) -> ChainStats {
     let mut chain = Chain::default();
     for s in samples {
         let step = chain.step(s, shot_e2, noise);
         chain.push(s, step);
     }
-    chain.st
+    ChainStats {
+        shot_e2,
+        ..chain.st
+    }
+}
+
+/// The weights of a chain's GLS mean, `w = C^-1 1 / (1' C^-1 1)`, one per
+/// sample into `w`, for the covariance [`sweep`] uses at `shot_e2` (so
+/// `sum_k w_k s_k` is its mean and `sum_k w_k = 1`): the LDL^T factors
+/// forward, as the sweep forms them, then the back substitution `L^T x =
+/// D^-1 u`. `factors` is scratch.
+pub(crate) fn gls_weights(
+    samples: &[Sample],
+    shot_e2: f64,
+    noise: &TrackNoise,
+    factors: &mut Vec<[f64; 3]>,
+    w: &mut Vec<f64>,
+) {
+    factors.clear();
+    w.clear();
+    let mut chain = Chain::default();
+    let mut info = 0.0;
+    for s in samples {
+        let (d, y, u, l) = chain.factors(s, shot_e2, noise);
+        factors.push([d, u, l]);
+        info += u * u / d;
+        chain.push(s, (d, y, u));
+    }
+    w.resize(samples.len(), 0.0);
+    let mut next: Option<(f64, f64)> = None; // (x_{k+1}, l_{k+1})
+    for (k, &[d, u, l]) in factors.iter().enumerate().rev() {
+        let x = u / d - next.map_or(0.0, |(x1, l1)| l1 * x1);
+        w[k] = x / info;
+        next = Some((x, l));
+    }
 }
 
 /// How many failures in a row, against one estimate from `k` samples, make
@@ -421,7 +470,7 @@ fn admit_samples(
 /// The shot variance per unit weight of a sample at photocurrent `mu_e`
 /// (electrons per capture), dark charge included, floored as the per-pixel
 /// estimator floors it.
-fn shot_var_e2(mu_e: f64, noise: &TrackNoise) -> f64 {
+pub(crate) fn shot_var_e2(mu_e: f64, noise: &TrackNoise) -> f64 {
     (mu_e.max(0.0) + noise.dark_e).max(MIN_SHOT_VAR_E2)
 }
 
@@ -434,7 +483,7 @@ fn shot_var_e2(mu_e: f64, noise: &TrackNoise) -> f64 {
 /// of the kept samples with the shot variance from the previous pass, as the per-pixel estimator does (see
 /// [`crate::estimate::ramp`] for the bias study behind this).
 #[inline(always)] // per pixel: inlined, as it was before it had two callers
-fn estimate_track(
+pub(crate) fn estimate_track(
     samples: &[Sample],
     noise: &TrackNoise,
     opts: &TrackedOptions,
@@ -630,22 +679,22 @@ fn every_pixel<R: Default>(
 /// What every pixel's track reads: the wells, their noise and saturation,
 /// and the scale from electrons per capture to the output's DV at the full
 /// exposure.
-struct TrackInputs<'a> {
+pub(crate) struct TrackInputs<'a> {
     wells: Wells<'a>,
-    noise: TrackNoise,
+    pub(crate) noise: TrackNoise,
     saturation_e: f64,
-    out_scale: f64,
-    captures: usize,
+    pub(crate) out_scale: f64,
+    pub(crate) captures: usize,
 }
 
 /// The per-pixel buffers of [`TrackInputs::track`] (reused along a row).
-struct TrackScratch {
-    samples: Vec<Sample>,
-    kept: Vec<Sample>,
+pub(crate) struct TrackScratch {
+    pub(crate) samples: Vec<Sample>,
+    pub(crate) kept: Vec<Sample>,
 }
 
 impl TrackScratch {
-    fn new(captures: usize) -> TrackScratch {
+    pub(crate) fn new(captures: usize) -> TrackScratch {
         TrackScratch {
             samples: Vec::with_capacity(captures),
             kept: Vec::with_capacity(captures),
@@ -663,7 +712,7 @@ struct TrackOutput {
 }
 
 impl<'a> TrackInputs<'a> {
-    fn new(stack: &'a CaptureStack) -> TrackInputs<'a> {
+    pub(crate) fn new(stack: &'a CaptureStack) -> TrackInputs<'a> {
         let meta = stack.meta();
         TrackInputs {
             wells: Wells::new(stack),
@@ -681,7 +730,7 @@ impl<'a> TrackInputs<'a> {
 
     /// The track of the point seen at `(r, c)` during capture 1, at the
     /// position `at(k)` relative to `(r, c)` during capture `k` (1-based).
-    fn track(
+    pub(crate) fn track(
         &self,
         r: usize,
         c: usize,
@@ -892,142 +941,6 @@ pub fn own_ramp_where_track_fails(
         }
     }
     Ok(replaced.len())
-}
-
-/// When [`prefer_static_where_consistent`] keeps a pixel's own ramp instead
-/// of its track.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct StaticPreference {
-    /// Half size of the square neighbourhood whose `z^2` are pooled.
-    pub half_window: usize,
-    /// The neighbourhood test: the sum of the `M` pooled `z^2`, a chi-square
-    /// with `M` degrees of freedom where the region is static, must stay
-    /// below its upper quantile at the level of a standard normal beyond
-    /// this many standard deviations (Wilson-Hilferty).
-    pub neighbourhood_sigma: f64,
-    /// The pixel's own test: `|z|` at most this.
-    pub own_sigma: f64,
-    /// A neighbour is pooled when its static estimate differs from the
-    /// pixel's by at most this many standard deviations of the difference:
-    /// it sees the same radiance, so it is part of the same region.
-    pub similar_sigma: f64,
-}
-
-impl Default for StaticPreference {
-    fn default() -> Self {
-        StaticPreference {
-            half_window: 2,
-            neighbourhood_sigma: 3.0,
-            own_sigma: 3.0,
-            similar_sigma: 3.0,
-        }
-    }
-}
-
-impl StaticPreference {
-    /// The fewest pooled pixels (the pixel itself included) the test needs:
-    /// a quarter of the window, rounded up. A pixel in the corner of a
-    /// uniform region pools its own quadrant, `(h + 1)^2` pixels, which is
-    /// more; fewer means a thin structure or an outlier, and those keep the
-    /// track.
-    pub fn min_pooled(&self) -> usize {
-        let side = 2 * self.half_window + 1;
-        (side * side).div_ceil(4)
-    }
-
-    /// The largest mean `z^2` of `m` pooled pixels the neighbourhood test
-    /// accepts: the Wilson-Hilferty approximation of the chi-square quantile
-    /// with `m` degrees of freedom, divided by `m`.
-    pub fn max_mean_z2(&self, m: usize) -> f64 {
-        let a = 2.0 / (9.0 * m as f64);
-        (1.0 - a + self.neighbourhood_sigma * a.sqrt()).powi(3)
-    }
-}
-
-/// Replaces the tracked estimate by the pixel's own static one where the
-/// data cannot tell them apart: where a pixel and its neighbourhood see one
-/// radiance throughout (a uniform region, where motion is unobservable), the
-/// static ramp is continuous over all captures and has far less read noise
-/// than a track broken into short segments. `fixed` is the static estimate,
-/// [`reconstruct_own_ramps`] with estimated motion (the ramp ends where what
-/// the pixel sees changes, as a moving edge arrives).
-///
-/// Under "the pixel sees one radiance throughout" the static BLUE is
-/// efficient, so `z = (mu_track - mu_static) / sqrt(Var_track - Var_static)`
-/// is standard normal (the Hausman test). A pixel takes the static estimate
-/// when the `z^2` pooled over its neighbourhood are consistent with a
-/// chi-square *and* its own `|z|` is small. Deciding from the neighbourhood,
-/// not from the pixel alone, matters: a per-pixel pretest keeps the track
-/// exactly where its noise made it disagree, i.e. it selects the track's
-/// largest errors. Only neighbours whose static estimates agree with the
-/// pixel's are pooled: a uniform region ends at an edge, and the pixels
-/// beyond it (the moving edge itself) say nothing about whether this side is
-/// static; pooling them kept tracks in two-pixel bands along every edge. The
-/// guard on the pixel's own `z` bounds the bias where a textured pixel
-/// borders a flat region. Pixels where the static ramp is the noisier one
-/// keep the track.
-pub fn prefer_static_where_consistent(
-    tracked: &mut Reconstruction,
-    fixed: &Reconstruction,
-    pref: &StaticPreference,
-) {
-    let (rows, cols) = tracked.image_dv.dim();
-    let (Some(vt), Some(vs)) = (&tracked.variance_dv2, &fixed.variance_dv2) else {
-        return;
-    };
-    // z^2 where the test applies (static strictly less noisy), else NaN.
-    let z2 = Array2::from_shape_fn((rows, cols), |(r, c)| {
-        let d = f64::from(vt[[r, c]]) - f64::from(vs[[r, c]]);
-        if d.is_finite() && d > 0.0 {
-            let diff = f64::from(tracked.image_dv[[r, c]]) - f64::from(fixed.image_dv[[r, c]]);
-            diff * diff / d
-        } else {
-            f64::NAN
-        }
-    });
-    let h = pref.half_window;
-    let similar2 = pref.similar_sigma * pref.similar_sigma;
-    let min_pooled = pref.min_pooled();
-    let takes = |r: usize, c: usize| -> bool {
-        let own = z2[[r, c]];
-        if !(own.is_finite() && own.sqrt() <= pref.own_sigma) {
-            return false;
-        }
-        let (level, var) = (f64::from(fixed.image_dv[[r, c]]), f64::from(vs[[r, c]]));
-        let (mut sum, mut m) = (0.0, 0usize);
-        for rr in r.saturating_sub(h)..(r + h + 1).min(rows) {
-            for cc in c.saturating_sub(h)..(c + h + 1).min(cols) {
-                let v = z2[[rr, cc]];
-                let diff = f64::from(fixed.image_dv[[rr, cc]]) - level;
-                if v.is_finite() && diff * diff <= similar2 * (var + f64::from(vs[[rr, cc]])) {
-                    sum += v;
-                    m += 1;
-                }
-            }
-        }
-        m >= min_pooled && sum / m as f64 <= pref.max_mean_z2(m)
-    };
-    let take: Vec<bool> = (0..rows)
-        .into_par_iter()
-        .flat_map_iter(|r| (0..cols).map(move |c| takes(r, c)))
-        .collect();
-    let take = Array2::from_shape_vec((rows, cols), take).expect("rows x cols");
-    for ((r, c), &t) in take.indexed_iter() {
-        if !t {
-            continue;
-        }
-        tracked.image_dv[[r, c]] = fixed.image_dv[[r, c]];
-        tracked.kept_reads[[r, c]] = fixed.kept_reads[[r, c]];
-        if let Some(v) = tracked.variance_dv2.as_mut() {
-            v[[r, c]] = vs[[r, c]];
-        }
-        if let (Some(a), Some(b)) = (tracked.chi2.as_mut(), fixed.chi2.as_ref()) {
-            a[[r, c]] = b[[r, c]];
-        }
-        if let (Some(a), Some(b)) = (tracked.dof.as_mut(), fixed.dof.as_ref()) {
-            a[[r, c]] = b[[r, c]];
-        }
-    }
 }
 
 /// The well charge of every read in electrons, read on demand from the stack
@@ -1776,83 +1689,6 @@ mod tests {
         eprintln!("{failing} of {n} sliding tracks fail their fit, {replaced} replaced");
         assert!(failing as f64 > 0.1 * n as f64, "only {failing} fail");
         assert!((replaced as f64) < 0.01 * n as f64, "{replaced} replaced");
-    }
-
-    /// A reconstruction with the given images and variances (DV, DV^2).
-    fn with_images(image: Array2<f32>, variance: Array2<f32>) -> Reconstruction {
-        let dim = image.dim();
-        Reconstruction {
-            image_dv: image,
-            variance_dv2: Some(variance),
-            chi2: Some(Array2::zeros(dim)),
-            dof: Some(Array2::from_elem(dim, 15)),
-            kept_reads: Array2::from_elem(dim, 16),
-        }
-    }
-
-    /// A uniform region (static 100 DV, its tracks within 0.35 sd of it)
-    /// beside a moving edge (columns 10.., static 500 DV, tracks 7 sd
-    /// away), and one isolated pixel of its own level inside the region.
-    /// The region takes its static estimates right up to the edge: the
-    /// edge's pixels see another radiance and are not pooled. The edge and
-    /// the isolated pixel (too few pixels like it to pool) keep their tracks.
-    #[test]
-    fn static_preference_pools_only_the_same_region() {
-        let (rows, cols) = (9, 16);
-        let edge = 10;
-        let fixed_level = |r: usize, c: usize| match (r, c) {
-            (4, 4) => 300.0,
-            (_, c) if c >= edge => 500.0,
-            _ => 100.0,
-        };
-        let fixed = with_images(
-            Array2::from_shape_fn((rows, cols), |(r, c)| fixed_level(r, c)),
-            Array2::from_elem((rows, cols), 1.0),
-        );
-        // Var_track - Var_static = 2, so a difference of d is z = d / sqrt(2).
-        let offset = |c: usize| if c >= edge { 7.0 } else { 0.5 } * 2f32.sqrt();
-        let mut tracked = with_images(
-            Array2::from_shape_fn((rows, cols), |(r, c)| fixed_level(r, c) + offset(c)),
-            Array2::from_elem((rows, cols), 3.0),
-        );
-        let before = tracked.image_dv.clone();
-        prefer_static_where_consistent(&mut tracked, &fixed, &StaticPreference::default());
-        for r in 0..rows {
-            for c in 0..cols {
-                let took = tracked.image_dv[[r, c]] == fixed.image_dv[[r, c]];
-                let want = c < edge && (r, c) != (4, 4);
-                assert_eq!(took, want, "({r}, {c})");
-                if !took {
-                    assert_eq!(tracked.image_dv[[r, c]], before[[r, c]]);
-                }
-            }
-        }
-        // Pooling the whole window, as before: the two columns next to the
-        // edge keep their tracks (mean z^2 of 10 pixels at 49 and 15 at
-        // 0.25 is far above the test's bound).
-        let pooled = StaticPreference {
-            similar_sigma: f64::INFINITY,
-            ..StaticPreference::default()
-        };
-        let mut all = with_images(before.clone(), Array2::from_elem((rows, cols), 3.0));
-        prefer_static_where_consistent(&mut all, &fixed, &pooled);
-        assert_eq!(all.image_dv[[2, edge - 1]], before[[2, edge - 1]]);
-        assert_eq!(all.image_dv[[2, edge - 3]], fixed.image_dv[[2, edge - 3]]);
-    }
-
-    /// The neighbourhood bound against the exact chi-square quantile at the
-    /// normal's 3-sigma level (scipy.stats.chi2.ppf(norm.cdf(3), m) / m).
-    #[test]
-    fn neighbourhood_bound_is_the_chi_square_quantile() {
-        let pref = StaticPreference::default();
-        for (m, exact) in [(7, 3.368_604), (9, 3.010_370), (25, 2.063_661)] {
-            let got = pref.max_mean_z2(m);
-            assert!(
-                (got / exact - 1.0).abs() < 0.01,
-                "m = {m}: {got} vs {exact}"
-            );
-        }
-        assert_eq!(pref.min_pooled(), 7);
     }
 
     #[test]

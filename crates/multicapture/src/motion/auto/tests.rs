@@ -730,49 +730,39 @@ fn diagnose_one(path: &str) {
         );
     }
     // variants of the auto branch
-    use crate::estimate::tracked::{
-        StaticPreference, TrackedOptions, prefer_static_where_consistent, reconstruct_tracked,
-    };
+    use crate::estimate::fallback::{FallbackOptions, reconstruct_with_fallback};
+    use crate::estimate::tracked::{TrackedOptions, reconstruct_tracked};
     let d = est.displacement.clone();
     let truth_d = crate::pipeline::truth_displacement(
         &loaded.stack,
         loaded.motion_field.as_ref().map(|f| f.view()),
     )
     .unwrap();
-    let fixed = crate::estimate::tracked::reconstruct_own_ramps(
-        &loaded.stack,
-        &TrackedOptions {
-            jump_sigma: Some(4.0),
-            ..TrackedOptions::default()
-        },
-        &NoProgress,
-    )
-    .unwrap();
-    for (name, disp, jump, stat) in [
-        ("auto nojump nostatic", &d, None, 0),
-        ("auto jump nostatic", &d, Some(4.0), 0),
-        ("auto nojump static", &d, None, 2),
-        ("auto jump static hw1", &d, Some(4.0), 1),
-        ("truth nojump nostatic", &truth_d, None, 0),
-        ("truth jump static", &truth_d, Some(4.0), 2),
+    for (name, disp, jump, fallback) in [
+        ("auto nojump plain", &d, None, false),
+        ("auto jump plain", &d, Some(4.0), false),
+        ("auto jump fallback", &d, Some(4.0), true),
+        ("truth nojump plain", &truth_d, None, false),
+        ("truth jump fallback", &truth_d, Some(4.0), true),
     ] {
-        let mut rec = reconstruct_tracked(
-            &loaded.stack,
-            disp.view(),
-            &TrackedOptions {
-                jump_sigma: jump,
-                ..TrackedOptions::default()
-            },
-            &NoProgress,
-        )
-        .unwrap();
-        if stat > 0 {
-            let pref = StaticPreference {
-                half_window: stat,
-                ..StaticPreference::default()
-            };
-            prefer_static_where_consistent(&mut rec, &fixed, &pref);
-        }
+        let opts = TrackedOptions {
+            jump_sigma: jump,
+            ..TrackedOptions::default()
+        };
+        let rec = if fallback {
+            reconstruct_with_fallback(
+                &loaded.stack,
+                disp.view(),
+                None,
+                &opts,
+                &FallbackOptions::default(),
+                &NoProgress,
+            )
+            .unwrap()
+            .0
+        } else {
+            reconstruct_tracked(&loaded.stack, disp.view(), &opts, &NoProgress).unwrap()
+        };
         let m = crate::metrics::evaluate(
             rec.image_dv.view(),
             truth.view(),
