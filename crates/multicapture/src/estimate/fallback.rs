@@ -465,6 +465,10 @@ struct CandidateMaps {
     cov_first: Array2<f64>,
 }
 
+/// A partner of the track in step 1: its estimate and covariance with the
+/// track.
+type Partner = fn(&PixelCandidates) -> (Est, f64);
+
 /// Step 1: the track combined with the pixel's own ramp or its static ramp,
 /// whichever gives the lower mean squared error (see the module docs), and
 /// the track's weight `1 - lambda`.
@@ -498,7 +502,7 @@ fn combine_track_and_own(
         (e * e - v).max(0.0)
     });
     // each partner's squared bias against the track, pooled
-    let partners: [fn(&PixelCandidates) -> (Est, f64); 2] = [
+    let partners: [Partner; 2] = [
         |p| (p.own, p.cov_track_own),
         |p| (p.static_ramp, p.cov_track_static),
     ];

@@ -360,7 +360,7 @@ fn moving(
     seed: u64,
     per_capture: [f64; 2],
     photons: f64,
-) -> (CaptureStack, Array2<f32>, Array4<f32>) {
+) -> (CaptureStack<'static>, Array2<f32>, Array4<f32>) {
     let scene = texture(96, 9);
     let positions = linear(16, per_capture[0], per_capture[1]);
     let sim = simulate_scene(
