@@ -72,7 +72,21 @@
 //! - where the neighbourhood's cross-validated squared error exceeds the
 //!   candidate's model variance by more than
 //!   [`FallbackOptions::bias_sigma`] standard errors, that excess: the bias
-//!   the model does not see (misregistration, model error).
+//!   the model does not see (misregistration, model error); else the excess
+//!   of a neighbourhood four times as wide, where it exceeds
+//!   [`FallbackOptions::wide_bias_sigma`] standard errors; else the excess
+//!   of all the pixels that no neighbourhood flagged, where significant.
+//!   The standard error of a mean of `n` pixels' excess is `sqrt(2 / n)
+//!   Var d_1` (the excess's noise is dominated by `(d_1 - mu)^2`, whose
+//!   variance is `2 Var(d_1)^2` for Gaussian noise). Each excess is shared
+//!   out over the neighbourhood in proportion to the pixel's squared lever
+//!   in time (the GLS-weighted mean of `k - 1` over its samples): a drift's
+//!   bias grows with how far an estimate reaches from capture 1.
+//!
+//! Where the bias is concentrated in thin structures (the edges of small
+//! moving objects at a few photons per level), no neighbourhood sees it
+//! against the first capture's noise, and the variance stays short of it;
+//! `reproduce robustness` measures where (`docs/results.md`).
 
 use ndarray::{Array2, ArrayView4};
 use rayon::prelude::*;
@@ -105,9 +119,12 @@ pub struct FallbackOptions {
     /// has a stricter bound: its 25 pixels are five candidates' worth of
     /// chances for noise.
     pub fine_select_sigma: f64,
-    /// The cross-validated excess enters the variance where it exceeds this
-    /// many standard errors.
+    /// The cross-validated excess of the selection's window enters the
+    /// variance where it exceeds this many standard errors...
     pub bias_sigma: f64,
+    /// ... else that of a window four times as wide where it exceeds this
+    /// many; so is the excess that no window flags, over the whole image.
+    pub wide_bias_sigma: f64,
 }
 
 impl Default for FallbackOptions {
@@ -118,6 +135,7 @@ impl Default for FallbackOptions {
             select_sigma: 2.0,
             fine_select_sigma: 3.0,
             bias_sigma: 1.0,
+            wide_bias_sigma: 2.0,
         }
     }
 }
@@ -218,6 +236,9 @@ struct Est {
     var: f64,
     kept: u16,
     chi2: f32,
+    /// How far in time the estimate reaches from the truth's: the
+    /// GLS-weighted mean of its samples' `capture - 1`.
+    lever: f64,
 }
 
 impl Est {
@@ -228,6 +249,7 @@ impl Est {
                 var: f64::INFINITY,
                 kept: 0,
                 chi2: 0.0,
+                lever: 0.0,
             };
         }
         Est {
@@ -235,7 +257,18 @@ impl Est {
             var: 1.0 / st.info,
             kept: st.len as u16,
             chi2: st.chi2() as f32,
+            lever: 0.0,
         }
+    }
+
+    /// With the lever of samples `s` at GLS weights `w`.
+    fn with_lever(self, s: &[Sample], w: &[f64]) -> Est {
+        let lever = s
+            .iter()
+            .zip(w)
+            .map(|(s, w)| w * (s.capture - 1) as f64)
+            .sum();
+        Est { lever, ..self }
     }
 
     fn usable(&self) -> bool {
@@ -310,6 +343,7 @@ struct Scratch {
     wt: Vec<f64>,
     wo: Vec<f64>,
     ws: Vec<f64>,
+    we: Vec<f64>,
 }
 
 /// Every candidate of the point seen at `(r, c)` during capture 1.
@@ -355,6 +389,7 @@ fn pixel_candidates(
             var: own[0].noise_var(shot_var_e2(o.mean(), &noise), &noise),
             kept: 1,
             chi2: 0.0,
+            lever: 0.0,
         }
     } else {
         Est::of(&ChainStats::default())
@@ -362,7 +397,9 @@ fn pixel_candidates(
     let early = EARLY_CAPTURES.map(|k| {
         let m = own.iter().take_while(|s| s.capture <= k).count();
         if first_is_d1 && m == k {
-            Est::of(&estimate_track(&own[..m], &noise, &plain, &mut sc.unused))
+            let st = estimate_track(&own[..m], &noise, &plain, &mut sc.unused);
+            gls_weights(&own[..m], st.shot_e2, &noise, &mut sc.factors, &mut sc.we);
+            Est::of(&st).with_lever(&own[..m], &sc.we)
         } else {
             Est::of(&ChainStats::default())
         }
@@ -389,9 +426,9 @@ fn pixel_candidates(
         &noise,
     );
     PixelCandidates {
-        track: Est::of(&t),
-        own: Est::of(&o),
-        static_ramp: Est::of(&s),
+        track: Est::of(&t).with_lever(t_samples, &sc.wt),
+        own: Est::of(&o).with_lever(o_samples, &sc.wo),
+        static_ramp: Est::of(&s).with_lever(own, &sc.ws),
         first,
         early,
         cov_track_own,
@@ -463,6 +500,9 @@ struct CandidateMaps {
     mu: Array2<f64>,
     var: Array2<f64>,
     cov_first: Array2<f64>,
+    /// The square of the candidate's lever in time ([`Est`]), where the
+    /// bias that the model does not see is put (step 3).
+    lever2: Array2<f64>,
 }
 
 /// A partner of the track in step 1: its estimate and covariance with the
@@ -527,16 +567,17 @@ fn combine_track_and_own(
         mu: Array2::zeros((rows, cols)),
         var: Array2::zeros((rows, cols)),
         cov_first: Array2::zeros((rows, cols)),
+        lever2: Array2::zeros((rows, cols)),
     };
     for r in 0..rows {
         for c in 0..cols {
             let p = at(r, c);
             let t = p.track;
-            // (estimate, mse, covariance with d_1, track weight, partner)
+            // (estimate, mse, covariance with d_1, track weight, partner, lever)
             let mut best = if t.usable() {
-                (t.mu, t.var + sampling2[[r, c]], t.var, 1.0, 0)
+                (t.mu, t.var + sampling2[[r, c]], t.var, 1.0, 0, t.lever)
             } else {
-                (p.own.mu, p.own.var, p.own.var, 0.0, 0)
+                (p.own.mu, p.own.var, p.own.var, 0.0, 0, p.own.lever)
             };
             if t.usable() {
                 for (i, (partner, excess)) in partners.iter().zip(&excess).enumerate() {
@@ -560,6 +601,7 @@ fn combine_track_and_own(
                             (1.0 - lambda) * t.var + lambda * o.var,
                             1.0 - lambda,
                             i as u8,
+                            (1.0 - lambda) * t.lever + lambda * o.lever,
                         );
                     }
                 }
@@ -567,6 +609,7 @@ fn combine_track_and_own(
             maps.mu[[r, c]] = best.0;
             maps.var[[r, c]] = best.1;
             maps.cov_first[[r, c]] = best.2;
+            maps.lever2[[r, c]] = best.5 * best.5;
             weight[[r, c]] = (best.3, best.4);
         }
     }
@@ -595,35 +638,24 @@ fn own_candidate(
         let e = pick(&px[r * cols + c]);
         if e.usable() { e.var } else { f64::NAN }
     });
+    let lever2 = per_pixel(rows, cols, |r, c| pick(&px[r * cols + c]).lever.powi(2));
     CandidateMaps {
         cov_first: var.clone(),
+        lever2,
         mu,
         var,
     }
 }
 
-/// Steps 2 and 3 (see the module docs): the candidate each pixel takes and
-/// the variance it reports.
-fn select(
-    cands: &[CandidateMaps],
-    first: &CandidateMaps,
-    fopts: &FallbackOptions,
-) -> (Array2<u8>, Array2<f64>, Array2<f64>) {
+/// Step 2 (see the module docs): the candidate each pixel takes.
+fn choose(cands: &[CandidateMaps], first: &CandidateMaps, fopts: &FallbackOptions) -> Array2<u8> {
     let (rows, cols) = first.mu.dim();
-    let h = fopts.select_half_window;
-    let d1 = &first.mu;
-    let vd1 = &first.var;
+    let (d1, vd1) = (&first.mu, &first.var);
     // cross-validated squared error of each candidate, per pixel
     let cv: Vec<WindowMeans> = cands
         .iter()
-        .map(|x| {
-            WindowMeans::new(&per_pixel(rows, cols, |r, c| {
-                let e = x.mu[[r, c]] - d1[[r, c]];
-                e * e - vd1[[r, c]] + 2.0 * x.cov_first[[r, c]]
-            }))
-        })
+        .map(|x| WindowMeans::new(&cross_validated(x, first)))
         .collect();
-    let model: Vec<WindowMeans> = cands.iter().map(|x| WindowMeans::new(&x.var)).collect();
     // the noise of a difference of two candidates' errors: 2 (X - Y)(d_1 - mu)
     let diff_noise: Vec<WindowMeans> = cands[1..]
         .iter()
@@ -634,60 +666,158 @@ fn select(
             }))
         })
         .collect();
-    let vd1_mean = WindowMeans::new(vd1);
-    let mut choice = Array2::<u8>::zeros((rows, cols));
-    let mut mu = Array2::<f64>::zeros((rows, cols));
-    let mut var = Array2::<f64>::zeros((rows, cols));
-    for r in 0..rows {
-        for c in 0..cols {
-            let mut best = 0usize;
-            if d1[[r, c]].is_finite() {
-                let scales = [
-                    (h, fopts.select_sigma),
-                    (fopts.combine_half_window, fopts.fine_select_sigma),
-                ];
-                for (scale, sig) in scales {
-                    let (m0, _) = cv[0].at(r, c, scale);
-                    let mut best_m = m0;
-                    for i in 1..cands.len() {
-                        if !cands[i].mu[[r, c]].is_finite() {
-                            continue;
-                        }
-                        let (mi, n) = cv[i].at(r, c, scale);
-                        let (noise, _) = diff_noise[i - 1].at(r, c, scale);
-                        let se = (noise.max(0.0) / f64::from(n.max(1))).sqrt();
-                        if m0 - mi > sig * se && mi < best_m {
-                            best = i;
-                            best_m = mi;
-                        }
-                    }
-                    if best != 0 {
-                        break;
+    let scales = [
+        (fopts.select_half_window, fopts.select_sigma),
+        (fopts.combine_half_window, fopts.fine_select_sigma),
+    ];
+    let pick = |r: usize, c: usize| -> u8 {
+        let usable = |i: usize| cands[i].mu[[r, c]].is_finite();
+        let mut best = 0usize;
+        if d1[[r, c]].is_finite() {
+            for (h, sigma) in scales {
+                let (m0, _) = cv[0].at(r, c, h);
+                let mut best_m = m0;
+                for i in (1..cands.len()).filter(|&i| usable(i)) {
+                    let (mi, n) = cv[i].at(r, c, h);
+                    let (noise, _) = diff_noise[i - 1].at(r, c, h);
+                    let se = (noise.max(0.0) / f64::from(n.max(1))).sqrt();
+                    if m0 - mi > sigma * se && mi < best_m {
+                        best = i;
+                        best_m = mi;
                     }
                 }
-            }
-            if !cands[best].mu[[r, c]].is_finite() {
-                best = (0..cands.len())
-                    .find(|&i| cands[i].mu[[r, c]].is_finite())
-                    .unwrap_or(0);
-            }
-            let x = &cands[best];
-            let mut v = x.var[[r, c]];
-            if d1[[r, c]].is_finite() {
-                let (m, n) = cv[best].at(r, c, h);
-                let (mv, _) = model[best].at(r, c, h);
-                let se = (2.0 / f64::from(n.max(1))).sqrt() * vd1_mean.at(r, c, h).0;
-                let excess = m - mv;
-                if excess > fopts.bias_sigma * se {
-                    v += excess;
+                if best != 0 {
+                    break;
                 }
             }
-            choice[[r, c]] = best as u8;
-            mu[[r, c]] = x.mu[[r, c]];
-            var[[r, c]] = v;
         }
-    }
-    (choice, mu, var)
+        if !usable(best) {
+            best = (0..cands.len()).find(|&i| usable(i)).unwrap_or(0);
+        }
+        best as u8
+    };
+    let v: Vec<u8> = (0..rows)
+        .into_par_iter()
+        .flat_map_iter(|r| (0..cols).map(|c| pick(r, c)).collect::<Vec<_>>())
+        .collect();
+    Array2::from_shape_vec((rows, cols), v).expect("rows x cols")
+}
+
+/// `(X - d_1)^2 - Var d_1 + 2 Cov(X, d_1)` per pixel: unbiased for the mean
+/// squared error of `X` (NaN where either is missing).
+fn cross_validated(x: &CandidateMaps, first: &CandidateMaps) -> Array2<f64> {
+    let (rows, cols) = first.mu.dim();
+    per_pixel(rows, cols, |r, c| {
+        let e = x.mu[[r, c]] - first.mu[[r, c]];
+        e * e - first.var[[r, c]] + 2.0 * x.cov_first[[r, c]]
+    })
+}
+
+/// Step 3 (see the module docs): each pixel's variance, its chosen
+/// candidate's model variance plus the excess that cross-validation against
+/// the first capture finds beyond it. The excess is read at two scales: the
+/// window of [`FallbackOptions::select_half_window`] where it is significant
+/// at [`FallbackOptions::bias_sigma`], else the window four times as wide
+/// at [`FallbackOptions::wide_bias_sigma`]. What neither window flags (a
+/// bias too small to show in a window against the first capture's noise)
+/// is read once more over all the unflagged pixels that chose the candidate
+/// and, where significant, added to them. Each excess is shared out in
+/// proportion to the pixel's squared lever in time (a drift's bias grows
+/// with how far the estimate reaches from capture 1).
+fn honest_variance(
+    cands: &[CandidateMaps],
+    first: &CandidateMaps,
+    choice: &Array2<u8>,
+    fopts: &FallbackOptions,
+) -> Array2<f64> {
+    let (rows, cols) = first.mu.dim();
+    let excess: Vec<Array2<f64>> = cands
+        .iter()
+        .map(|x| cross_validated(x, first) - &x.var)
+        .collect();
+    let windows: Vec<WindowMeans> = excess.iter().map(WindowMeans::new).collect();
+    let levers: Vec<WindowMeans> = cands.iter().map(|x| WindowMeans::new(&x.lever2)).collect();
+    let vd1 = WindowMeans::new(&first.var);
+    let h = fopts.select_half_window;
+    let share = |excess: f64, mean_lever2: f64, lever2: f64| {
+        if mean_lever2 > 0.0 {
+            excess * lever2 / mean_lever2
+        } else {
+            excess
+        }
+    };
+    // the flagged windows' excess per pixel, NaN where neither flags it
+    let flagged = per_pixel(rows, cols, |r, c| {
+        let i = usize::from(choice[[r, c]]);
+        if !first.mu[[r, c]].is_finite() {
+            return 0.0;
+        }
+        for (scale, sigma) in [(h, fopts.bias_sigma), (4 * h, fopts.wide_bias_sigma)] {
+            let (e, n) = windows[i].at(r, c, scale);
+            let se = (2.0 / f64::from(n.max(1))).sqrt() * vd1.at(r, c, scale).0;
+            if e > sigma * se {
+                return share(e, levers[i].at(r, c, scale).0, cands[i].lever2[[r, c]]);
+            }
+        }
+        f64::NAN
+    });
+    let residual = residual_excess(&excess, cands, first, choice, &flagged, fopts);
+    per_pixel(rows, cols, |r, c| {
+        let i = usize::from(choice[[r, c]]);
+        let v = cands[i].var[[r, c]];
+        let f = flagged[[r, c]];
+        if f.is_finite() {
+            v + f
+        } else {
+            let (e, mean_lever2) = residual[i];
+            v + share(e, mean_lever2, cands[i].lever2[[r, c]])
+        }
+    })
+}
+
+/// Per candidate, `(excess, mean squared lever)` over the pixels that chose
+/// it and that no window flagged (`flagged` NaN): the mean cross-validated
+/// excess where it is significant at [`FallbackOptions::wide_bias_sigma`],
+/// else 0.
+fn residual_excess(
+    excess: &[Array2<f64>],
+    cands: &[CandidateMaps],
+    first: &CandidateMaps,
+    choice: &Array2<u8>,
+    flagged: &Array2<f64>,
+    fopts: &FallbackOptions,
+) -> Vec<(f64, f64)> {
+    (0..cands.len())
+        .map(|i| {
+            let (mut s, mut l, mut vd1, mut n) = (0.0, 0.0, 0.0, 0usize);
+            for (((e, &k), &l2), (&f, &v1)) in excess[i]
+                .iter()
+                .zip(choice.iter())
+                .zip(cands[i].lever2.iter())
+                .zip(flagged.iter().zip(first.var.iter()))
+            {
+                if usize::from(k) == i && e.is_finite() && f.is_nan() && v1.is_finite() {
+                    s += e;
+                    l += l2;
+                    vd1 += v1;
+                    n += 1;
+                }
+            }
+            if n == 0 {
+                return (0.0, 0.0);
+            }
+            let n = n as f64;
+            let (e, se) = (s / n, (2.0 / n).sqrt() * vd1 / n);
+            (
+                if e > fopts.wide_bias_sigma * se {
+                    e
+                } else {
+                    0.0
+                },
+                l / n,
+            )
+        })
+        .collect()
 }
 
 /// Where a local trajectory's track fails its goodness of fit (also with its
@@ -772,6 +902,7 @@ pub fn reconstruct_with_fallback(
                 wt: Vec::with_capacity(n),
                 wo: Vec::with_capacity(n),
                 ws: Vec::with_capacity(n),
+                we: Vec::with_capacity(n),
             };
             let row: Vec<PixelCandidates> = (0..cols)
                 .map(|c| pixel_candidates(&inputs, displacement, opts, (r, c), cols, &mut sc))
@@ -795,7 +926,11 @@ pub fn reconstruct_with_fallback(
         own_candidate(&px, rows, cols, |p| p.early[0]),
         own_candidate(&px, rows, cols, |p| p.early[1]),
     ];
-    let (choice, mu, var) = select(&cands, &first, fopts);
+    let choice = choose(&cands, &first, fopts);
+    let var = honest_variance(&cands, &first, &choice, fopts);
+    let mu = Array2::from_shape_fn((rows, cols), |(r, c)| {
+        cands[usize::from(choice[[r, c]])].mu[[r, c]]
+    });
     let s = inputs.out_scale;
     let mut rec = Reconstruction {
         image_dv: Array2::zeros((rows, cols)),

@@ -255,6 +255,7 @@ fn candidates_by_seed(seeds: u64, dc: f64) -> (Vec<PixelCandidates>, f64) {
             wt: Vec::new(),
             wo: Vec::new(),
             ws: Vec::new(),
+            we: Vec::new(),
         };
         let plain = TrackedOptions::default();
         out.push(pixel_candidates(
