@@ -76,9 +76,11 @@ fn sample(capture: usize, taps: &[(usize, f32)], value_e: f64) -> Sample {
         capture,
         value_e,
         n_taps: taps.len(),
-        w2: taps.iter().map(|(_, w)| f64::from(*w).powi(2)).sum(),
         ..Sample::default()
     };
+    // no response map: the shot and read factors are the same
+    s.w2 = taps.iter().map(|(_, w)| f64::from(*w).powi(2)).sum();
+    s.w2_read = s.w2;
     s.taps[..taps.len()].copy_from_slice(taps);
     s
 }
