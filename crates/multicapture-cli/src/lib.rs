@@ -44,6 +44,8 @@ enum Command {
     Evaluate(commands::evaluate::Args),
     /// Print a stack's shape, metadata and per-frame statistics.
     Info(commands::info::Args),
+    /// Measure gain, read noise, dark current and full well from stacks (EMVA 1288 photon transfer).
+    Calibrate(commands::calibrate::Args),
     /// Run every method on a built-in moving chart and write an HTML report (needs no data).
     Demo(commands::demo::Args),
     /// Reproduce the paper's experiments: table1 (Table 1 with Figures 6 and 7) and motion (cases past the paper).
@@ -80,6 +82,7 @@ pub fn main() -> ! {
         Command::Reconstruct(a) => commands::reconstruct::run(a),
         Command::Evaluate(a) => commands::evaluate::run(a),
         Command::Info(a) => commands::info::run(a),
+        Command::Calibrate(a) => commands::calibrate::run(a),
         Command::Demo(a) => commands::demo::run(a),
         Command::Reproduce(a) => commands::reproduce::run(a),
     };

@@ -34,6 +34,17 @@ pub enum Error {
         /// The data file it belongs to.
         data: PathBuf,
     },
+    /// A sidecar leaves numbers null that only a calibration can fill.
+    #[error(
+        "{path}: the sidecar leaves {} null; measure them from the data with `multicapture calibrate STACK` (which fills them in) or reconstruct with --calibrate",
+        .fields.join(" and ")
+    )]
+    Uncalibrated {
+        /// The sidecar.
+        path: PathBuf,
+        /// The null fields.
+        fields: Vec<&'static str>,
+    },
     /// A stack (data plus metadata) is inconsistent or unusable.
     #[error("invalid stack: {0}")]
     InvalidStack(String),

@@ -23,6 +23,8 @@
 //! - [`estimate`]: photocurrent estimators (section II.2);
 //! - [`pipeline`]: the motion stage and the estimator together, what
 //!   `multicapture reconstruct` runs;
+//! - [`calibrate`]: gain, read noise, dark current and full well from the
+//!   stacks themselves (EMVA 1288 photon transfer);
 //! - [`metrics`]: image-quality measures against ground truth (section III);
 //! - [`reproduce`]: the paper's Table 1 and Figures 6-7, end to end;
 //! - [`report`]: figures and the demo's HTML report;
@@ -32,6 +34,7 @@
 //!   allocates.
 #![deny(missing_docs)]
 
+pub mod calibrate;
 pub mod error;
 pub mod estimate;
 pub mod io;

@@ -209,6 +209,10 @@ pub struct StackMeta {
     /// themselves ([`CaptureStack::maps`]); the writer fills these names in.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub pixel_maps: Option<PixelMapFiles>,
+    /// What `calibrate` measured, with standard errors and its method,
+    /// when it filled in this sidecar's numbers.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub calibration: Option<crate::calibrate::CalibrationSummary>,
     /// Ground truth, for simulated stacks.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub truth: Option<Truth>,
@@ -233,6 +237,7 @@ impl StackMeta {
             adc_clips: true,
             dark_current_e_per_s: 0.0,
             pixel_maps: None,
+            calibration: None,
             truth: None,
         }
     }
@@ -533,6 +538,16 @@ impl<'a> CaptureStack<'a> {
         }
         self.maps = maps;
         Ok(self)
+    }
+
+    /// Replaces the sidecar, checked as [`CaptureStack::new`] checks it
+    /// (e.g. with calibrated numbers filled in); the frames and maps stay.
+    /// On an error the stack is left as it was.
+    pub fn set_meta(&mut self, meta: StackMeta) -> Result<()> {
+        meta.validate()?;
+        check_values(self.data.view(), &meta)?;
+        self.meta = meta;
+        Ok(())
     }
 
     /// The per-pixel fixed-pattern maps (none unless given).

@@ -67,7 +67,7 @@ pub fn run(args: &Args, dir: &Path, opts: &ReconstructOptions) -> Result<()> {
             continue;
         }
         let started = Instant::now();
-        match run_one(job, args.meta.as_deref(), opts, true) {
+        match run_one(job, args.meta.as_deref(), opts, args.calibrate, true) {
             Ok(warnings) => {
                 for w in warnings {
                     eprintln!("warning: {}: {w}", job.stack.display());

@@ -1,6 +1,7 @@
 //! One module per subcommand.
 
 pub mod batch;
+pub mod calibrate;
 pub mod demo;
 pub mod evaluate;
 pub mod info;
@@ -18,7 +19,23 @@ use multicapture::io::stack_file::{self, LoadedStack};
 /// [`LoadedStack::warnings`], for the command to print once it has
 /// succeeded (a failed command prints one line).
 pub fn read_stack_with_meta(stack: &Path, meta: Option<&Path>) -> anyhow::Result<LoadedStack> {
-    stack_file::read_stack(stack, meta).map_err(|e| match e {
+    read_stack_as(stack, meta, false)
+}
+
+/// [`read_stack_with_meta`] that, with `uncalibrated`, also reads a stack
+/// whose sidecar leaves gain or read noise null
+/// ([`stack_file::read_stack_uncalibrated`]).
+pub fn read_stack_as(
+    stack: &Path,
+    meta: Option<&Path>,
+    uncalibrated: bool,
+) -> anyhow::Result<LoadedStack> {
+    let read = if uncalibrated {
+        stack_file::read_stack_uncalibrated(stack, meta)
+    } else {
+        stack_file::read_stack(stack, meta)
+    };
+    read.map_err(|e| match e {
         multicapture::Error::MissingSidecar { .. } => {
             anyhow::anyhow!("{e}, or pass --meta FILE.json")
         }

@@ -83,6 +83,11 @@ pub struct Args {
     /// Print the wall-clock time of each stage (motion, estimate) to stderr.
     #[arg(long)]
     pub timings: bool,
+    /// Where the sidecar leaves gain_e_per_dv or read_noise_e null, measure
+    /// them from the stack first (as `multicapture calibrate` does; the
+    /// sidecar is not changed). Without it such a stack is an error.
+    #[arg(long)]
+    pub calibrate: bool,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -135,7 +140,13 @@ pub fn run(args: Args) -> Result<()> {
         choice: args.choice.clone(),
         timings: args.timings,
     };
-    let warnings = run_one(&job, args.meta.as_deref(), &opts, args.quiet)?;
+    let warnings = run_one(
+        &job,
+        args.meta.as_deref(),
+        &opts,
+        args.calibrate,
+        args.quiet,
+    )?;
     super::print_warnings(&warnings);
     if !args.quiet {
         let outputs = [
@@ -186,6 +197,7 @@ pub fn run_one(
     job: &Job,
     meta: Option<&Path>,
     opts: &ReconstructOptions,
+    calibrate: bool,
     quiet: bool,
 ) -> Result<Vec<String>> {
     let estimator = opts.estimator;
@@ -226,7 +238,11 @@ pub fn run_one(
         }
     }
 
-    let loaded = super::read_stack_with_meta(&job.stack, meta)?;
+    let mut loaded = super::read_stack_as(&job.stack, meta, calibrate)?;
+    let mut calibration_notes = Vec::new();
+    if !loaded.uncalibrated.is_empty() {
+        calibration_notes.push(calibrate_in_place(&mut loaded)?);
+    }
     if opts.motion == MotionMethod::Oracle
         && estimator == EstimatorKind::Blue
         && let Some(p) = &loaded.missing_motion_field
@@ -256,7 +272,8 @@ pub fn run_one(
                 .map_or_else(|| "none".to_string(), |e| format!("{e}"))
         );
     }
-    let mut warnings = loaded.warnings();
+    let mut warnings = calibration_notes;
+    warnings.extend(loaded.warnings());
     if blind > 0 {
         warnings.push(format!(
             "{blind} of {} pixels have no unsaturated read (saturated from their first capture): their values are not estimates (--kept shows 0 reads there, --variance inf)",
@@ -305,6 +322,37 @@ pub fn run_one(
         }
     }
     Ok(warnings)
+}
+
+/// Measures the gain and read noise the sidecar leaves null from the stack
+/// itself and puts them into the loaded stack; returns the line that says
+/// what was found.
+fn calibrate_in_place(loaded: &mut multicapture::io::stack_file::LoadedStack) -> Result<String> {
+    use multicapture::calibrate::{CalibrateOptions, Role, calibrate};
+    let cal = calibrate(
+        &[(&loaded.stack, Role::Scene)],
+        &CalibrateOptions::default(),
+    )?;
+    let missing = std::mem::take(&mut loaded.uncalibrated);
+    let mut meta = loaded.stack.meta().clone();
+    let written = cal.apply(&mut meta, &missing, false);
+    if let Some(field) = missing.iter().find(|f| !written.contains(f)) {
+        bail!(
+            "--calibrate: the stack does not tell its {field} ({}); measure it with `multicapture calibrate` on flat and dark series",
+            cal.notes.join("; ")
+        );
+    }
+    loaded.stack.set_meta(meta)?;
+    let s = &cal.summary;
+    let pm = |v: Option<f64>, se: Option<f64>| match (v, se) {
+        (Some(v), Some(se)) => format!("{v:.4} +- {se:.2e}"),
+        _ => "null".to_string(),
+    };
+    Ok(format!(
+        "--calibrate: gain_e_per_dv {}, read_noise_e {} measured from the stack (the sidecar is not changed; `multicapture calibrate` writes them)",
+        pm(s.gain_e_per_dv, s.gain_e_per_dv_se),
+        pm(s.read_noise_e, s.read_noise_e_se)
+    ))
 }
 
 /// Where an output is written before it is renamed to `target`: a hidden

@@ -26,6 +26,10 @@ pub enum Mode {
 pub enum Withheld {
     /// The fixed-pattern maps (PRNU, DSNU).
     Maps,
+    /// The conversion gain (`gain_e_per_dv: null`).
+    Gain,
+    /// The read noise (`read_noise_e: null`).
+    ReadNoise,
 }
 
 /// Flags of `simulate`. Defaults reproduce the paper's setup.
@@ -160,7 +164,9 @@ pub struct Args {
     #[arg(long, default_value_t = 0)]
     pub fpn_seed: u64,
     /// What the sidecar leaves out, comma separated: maps (the PRNU and
-    /// DSNU maps, which the estimators then do without).
+    /// DSNU maps, which the estimators then do without), gain and
+    /// read-noise (written as null, for `calibrate` to measure; the truth
+    /// section keeps the true numbers).
     #[arg(long, value_name = "LIST", value_delimiter = ',')]
     pub withhold: Vec<Withheld>,
     /// Output: writes NAME.npy, NAME.json and NAME.truth.npy.
@@ -255,19 +261,38 @@ pub fn run(args: Args) -> Result<()> {
     if args.withhold.contains(&Withheld::Maps) {
         sim.stack = sim.stack.without_maps();
     }
-    stack_file::write_stack_with_motion(
+    let mut withheld = Vec::new();
+    let mut meta = sim.stack.meta().clone();
+    if let Some(t) = meta.truth.as_mut() {
+        for (w, field) in [
+            (Withheld::Gain, "gain_e_per_dv"),
+            (Withheld::ReadNoise, "read_noise_e"),
+        ] {
+            if args.withhold.contains(&w) {
+                withheld.push(field);
+            }
+        }
+        if !withheld.is_empty() {
+            t.gain_e_per_dv = Some(sim.stack.meta().gain_e_per_dv);
+            t.read_noise_e = Some(sim.stack.meta().read_noise_e);
+        }
+    }
+    let mut stack = sim.stack;
+    stack.set_meta(meta)?;
+    stack_file::write_stack_withholding(
         &args.out,
-        &sim.stack,
+        &stack,
         Some(&sim.truth),
         sim.motion_field.as_ref(),
+        &withheld,
     )?;
     if !args.quiet {
         eprintln!(
             "wrote {} ({} captures of {}x{}) with its sidecar and truth",
             args.out.display(),
-            sim.stack.captures(),
-            sim.stack.rows(),
-            sim.stack.cols()
+            stack.captures(),
+            stack.rows(),
+            stack.cols()
         );
     }
     Ok(())

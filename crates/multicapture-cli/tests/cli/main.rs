@@ -8,6 +8,7 @@
 
 mod bad_input;
 mod batch;
+mod calibration;
 mod guards;
 mod happy;
 mod help;

@@ -64,6 +64,11 @@ pub struct LoadedStack {
     /// The dense motion truth the sidecar names, where that file does not
     /// exist (see [`LoadedStack::missing_truth_image`]).
     pub missing_motion_field: Option<PathBuf>,
+    /// The sidecar fields ([`CALIBRATED_FIELDS`]) that the sidecar leaves
+    /// null: only [`read_stack_uncalibrated`] reads such a stack, and the
+    /// stack then holds placeholders for them (gain 1, read noise 0) until a
+    /// calibration fills them in ([`crate::calibrate`]).
+    pub uncalibrated: Vec<&'static str>,
 }
 
 impl LoadedStack {
@@ -150,6 +155,17 @@ const STACK_INPUTS: &str =
 /// image or motion field of the wrong shape, TIFF pages or folder frames of
 /// different sizes, and an empty folder.
 pub fn read_stack(path: &Path, meta: Option<&Path>) -> Result<LoadedStack> {
+    read_stack_as(path, meta, false)
+}
+
+/// [`read_stack`] that also reads a stack whose sidecar leaves its gain or
+/// read noise null ([`LoadedStack::uncalibrated`] lists them; the stack
+/// holds placeholders for them), for [`crate::calibrate`] to measure.
+pub fn read_stack_uncalibrated(path: &Path, meta: Option<&Path>) -> Result<LoadedStack> {
+    read_stack_as(path, meta, true)
+}
+
+fn read_stack_as(path: &Path, meta: Option<&Path>, uncalibrated: bool) -> Result<LoadedStack> {
     // A missing data file is reported as such, not as a missing sidecar beside it.
     if matches!(extension(path).as_str(), "npy" | "tif" | "tiff") {
         std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
@@ -211,7 +227,13 @@ pub fn read_stack(path: &Path, meta: Option<&Path>) -> Result<LoadedStack> {
             "sidecar not found (no such file; it was given as the stack's sidecar)",
         ));
     }
-    let meta = read_sidecar(&sidecar, &data_path)?;
+    let (meta, missing) = read_sidecar_partial(&sidecar, &data_path)?;
+    if !missing.is_empty() && !uncalibrated {
+        return Err(Error::Uncalibrated {
+            path: sidecar,
+            fields: missing,
+        });
+    }
     let data = match &source {
         Source::Npy(p) => read_npy_frames(p)?,
         Source::Tiff(p) => read_tiff_frames(p)?,
@@ -236,6 +258,7 @@ pub fn read_stack(path: &Path, meta: Option<&Path>) -> Result<LoadedStack> {
         sidecar_path: Some(sidecar.clone()),
         missing_truth_image: None,
         missing_motion_field: None,
+        uncalibrated: missing,
     };
     let Some(t) = truth_section else {
         return Ok(loaded);
@@ -336,6 +359,26 @@ const MAX_SIDECAR_BYTES: u64 = 16 << 20;
 /// Reads and checks a sidecar; `data_path` is only for the message when the
 /// sidecar is missing.
 pub fn read_sidecar(sidecar: &Path, data_path: &Path) -> Result<StackMeta> {
+    let (meta, missing) = read_sidecar_partial(sidecar, data_path)?;
+    if !missing.is_empty() {
+        return Err(Error::Uncalibrated {
+            path: sidecar.to_path_buf(),
+            fields: missing,
+        });
+    }
+    Ok(meta)
+}
+
+/// The sidecar fields that may be null until a calibration fills them, and
+/// the placeholder a stack read by [`read_stack_uncalibrated`] holds.
+pub const CALIBRATED_FIELDS: [(&str, f64); 2] = [("gain_e_per_dv", 1.0), ("read_noise_e", 0.0)];
+
+/// [`read_sidecar`] that accepts null [`CALIBRATED_FIELDS`]: the sidecar
+/// with placeholders for them, and their names.
+pub fn read_sidecar_partial(
+    sidecar: &Path,
+    data_path: &Path,
+) -> Result<(StackMeta, Vec<&'static str>)> {
     if !sidecar.exists() {
         return Err(Error::MissingSidecar {
             path: sidecar.to_path_buf(),
@@ -347,12 +390,26 @@ pub fn read_sidecar(sidecar: &Path, data_path: &Path) -> Result<StackMeta> {
         MAX_SIDECAR_BYTES,
         "a sidecar (a short JSON object)",
     )?;
-    parse_sidecar(sidecar, &text)
+    parse_sidecar_partial(sidecar, &text)
 }
 
-/// Parses and checks sidecar JSON text; `path` names it in errors.
+/// Parses and checks sidecar JSON text; `path` names it in errors. A null
+/// gain or read noise is an [`Error::Uncalibrated`].
 pub fn parse_sidecar(path: &Path, text: &str) -> Result<StackMeta> {
-    let value: serde_json::Value = serde_json::from_str(text)
+    let (meta, missing) = parse_sidecar_partial(path, text)?;
+    if !missing.is_empty() {
+        return Err(Error::Uncalibrated {
+            path: path.to_path_buf(),
+            fields: missing,
+        });
+    }
+    Ok(meta)
+}
+
+/// [`parse_sidecar`] that accepts null [`CALIBRATED_FIELDS`] (see
+/// [`read_sidecar_partial`]).
+pub fn parse_sidecar_partial(path: &Path, text: &str) -> Result<(StackMeta, Vec<&'static str>)> {
+    let mut value: serde_json::Value = serde_json::from_str(text)
         .map_err(|e| Error::format(path, format!("sidecar is not valid JSON: {e}")))?;
     let obj = value.as_object().ok_or_else(|| {
         Error::format(
@@ -386,11 +443,20 @@ pub fn parse_sidecar(path: &Path, text: &str) -> Result<StackMeta> {
             ));
         }
     }
+    let mut missing = Vec::new();
+    if let Some(obj) = value.as_object_mut() {
+        for (field, placeholder) in CALIBRATED_FIELDS {
+            if obj.get(field).is_some_and(serde_json::Value::is_null) {
+                obj.insert(field.to_string(), serde_json::json!(placeholder));
+                missing.push(field);
+            }
+        }
+    }
     let meta: StackMeta = serde_json::from_value(value)
         .map_err(|e| Error::format(path, format!("invalid stack sidecar: {e}")))?;
     meta.validate()
         .map_err(|e| Error::format(path, format!("sidecar: {e}")))?;
-    Ok(meta)
+    Ok((meta, missing))
 }
 
 fn read_npy_frames(path: &Path) -> Result<Array3<f32>> {
@@ -584,6 +650,28 @@ pub fn write_stack_with_motion(
     truth: Option<&Array2<f32>>,
     motion_field: Option<&Array4<f32>>,
 ) -> Result<()> {
+    write_stack_withholding(npy_path, stack, truth, motion_field, &[])
+}
+
+/// [`write_stack_with_motion`] with the sidecar's `withheld` fields (of
+/// [`CALIBRATED_FIELDS`]) written as null: a stack whose gain or read noise
+/// only a calibration can tell (`simulate --withhold`).
+pub fn write_stack_withholding(
+    npy_path: &Path,
+    stack: &CaptureStack,
+    truth: Option<&Array2<f32>>,
+    motion_field: Option<&Array4<f32>>,
+    withheld: &[&str],
+) -> Result<()> {
+    if let Some(bad) = withheld
+        .iter()
+        .find(|f| !CALIBRATED_FIELDS.iter().any(|(c, _)| c == *f))
+    {
+        return Err(Error::param(
+            "withhold",
+            format!("'{bad}'; valid: gain_e_per_dv, read_noise_e"),
+        ));
+    }
     if extension(npy_path) != "npy" {
         return Err(Error::format(
             npy_path,
@@ -650,7 +738,12 @@ pub fn write_stack_with_motion(
         response: maps.response().map(|_| file_name(&response_path)),
         dark_offset_e: maps.dark_offset_e().map(|_| file_name(&offset_path)),
     });
-    let json = serde_json::to_string_pretty(&meta)
+    let mut value = serde_json::to_value(&meta)
+        .map_err(|e| Error::format(sidecar_path(npy_path), format!("serializing sidecar: {e}")))?;
+    for field in withheld {
+        value[*field] = serde_json::Value::Null;
+    }
+    let json = serde_json::to_string_pretty(&value)
         .map_err(|e| Error::format(sidecar_path(npy_path), format!("serializing sidecar: {e}")))?;
 
     let mut staged: Vec<StagedFile> = Vec::with_capacity(6);
@@ -1293,5 +1386,43 @@ mod tests {
             e.contains("s.prnu.npy") && e.contains("pixel_maps.response"),
             "{e}"
         );
+    }
+
+    /// A sidecar may leave gain and read noise null (withheld for a
+    /// calibration): such a stack is refused by `read_stack` with a line
+    /// that names the fields and says how to measure them, and read by
+    /// `read_stack_uncalibrated` with the fields listed.
+    #[test]
+    fn null_gain_and_read_noise_need_a_calibration() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("s.npy");
+        let stack = CaptureStack::new(frames(5, 4, 6), meta()).unwrap();
+        write_stack_withholding(&p, &stack, None, None, &["gain_e_per_dv", "read_noise_e"])
+            .unwrap();
+        let v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.path().join("s.json")).unwrap())
+                .unwrap();
+        assert!(v["gain_e_per_dv"].is_null() && v["read_noise_e"].is_null());
+        let e = read_stack(&p, None).unwrap_err();
+        assert!(matches!(e, Error::Uncalibrated { .. }));
+        let msg = e.to_string();
+        assert!(
+            msg.contains("gain_e_per_dv and read_noise_e null") && msg.contains("calibrate"),
+            "{msg}"
+        );
+        let l = read_stack_uncalibrated(&p, None).unwrap();
+        assert_eq!(l.uncalibrated, vec!["gain_e_per_dv", "read_noise_e"]);
+        assert_eq!(l.stack.data(), stack.data());
+        // a stack with its numbers reads the same either way
+        let q = dir.path().join("t.npy");
+        write_stack(&q, &stack, None).unwrap();
+        assert!(
+            read_stack_uncalibrated(&q, None)
+                .unwrap()
+                .uncalibrated
+                .is_empty()
+        );
+        let e = write_stack_withholding(&q, &stack, None, None, &["tau_s"]).unwrap_err();
+        assert!(e.to_string().contains("tau_s"), "{e}");
     }
 }

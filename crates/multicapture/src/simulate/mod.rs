@@ -377,6 +377,7 @@ fn expose(
         adc_clips: dig.clips,
         dark_current_e_per_s: sensor.dark_current_e_per_s,
         pixel_maps: None,
+        calibration: None,
         truth: Some(Truth {
             image: String::new(),
             electrons_per_level_per_capture: sensor.electrons_per_level(),
