@@ -106,28 +106,31 @@ fn moving_scene_gain_and_read_noise_within_5_percent() {
 }
 
 /// The z = (estimate - truth) / sigma spread of `blue` with the calibrated
-/// gain and read noise in place of the true ones: as with the true ones,
-/// within 0.95 to 1.05, static (per pixel) and moving (auto motion). The
-/// truth is converted with the true gain (the truth section's).
+/// gain and read noise in place of the true ones: within 0.95 to 1.05 as
+/// with the true ones where the estimator's variance is honest (static,
+/// per pixel; moving along the true motion), and within 3% of the true
+/// numbers' z spread with auto motion (whose fallback variance is
+/// conservative on this scene with the true numbers too). The truth is
+/// converted with the true gain (the truth section's). 128x128, seed 5.
 #[test]
 fn blue_is_as_honest_with_calibrated_numbers() {
     use crate::pipeline::{EstimatorKind, MotionMethod, ReconstructOptions, reconstruct};
+    let moving = MotionSpec::Linear {
+        drow: 4.0,
+        dcol: 4.0,
+    };
     let cases = [
-        (MotionSpec::None, MotionMethod::None),
-        (
-            MotionSpec::Linear {
-                drow: 4.0,
-                dcol: 4.0,
-            },
-            MotionMethod::Auto,
-        ),
+        (MotionSpec::None, MotionMethod::None, true),
+        (moving.clone(), MotionMethod::Oracle, true),
+        (moving, MotionMethod::Auto, false),
     ];
-    for (spec, motion) in cases {
+    for (spec, motion, honest) in cases {
         let s = sim(&camera(5, 128, spec));
         let truth = s.stack.meta().clone();
         let c = measure(&s.stack);
         let mut cal = truth.clone();
         c.apply(&mut cal, &["gain_e_per_dv", "read_noise_e"], false);
+        let mut spread = Vec::new();
         for (name, mut meta) in [("true", truth.clone()), ("calibrated", cal)] {
             if let Some(t) = meta.truth.as_mut() {
                 t.gain_e_per_dv = Some(truth.gain_e_per_dv);
@@ -153,12 +156,19 @@ fn blue_is_as_honest_with_calibrated_numbers() {
                 "{motion:?} {name}: z std {:.4} mean {:+.4} over {}",
                 z.std, z.mean, z.count
             );
-            assert!(
-                (0.95..1.05).contains(&z.std),
-                "{motion:?} {name}: {}",
-                z.std
-            );
+            if honest {
+                assert!(
+                    (0.95..1.05).contains(&z.std),
+                    "{motion:?} {name}: {}",
+                    z.std
+                );
+            }
+            spread.push(z.std);
         }
+        assert!(
+            (spread[1] / spread[0] - 1.0).abs() < 0.03,
+            "{motion:?}: {spread:?}"
+        );
     }
 }
 
