@@ -10,7 +10,7 @@
 //! kept when they reach an outcome (an error message) not seen before
 //! ([`campaign`]).
 //!
-//! - `cargo run --profile fuzz -p multicapture-fuzz -- run --execs 1000000`
+//! - `cargo run -p multicapture-fuzz -- run --execs 1000000`
 //!   runs a campaign (see `docs/design.md`, "Fuzzing");
 //! - `cargo test -p multicapture-fuzz` (part of `cargo test --workspace`)
 //!   runs a short campaign of every target and replays every input in

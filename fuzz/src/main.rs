@@ -103,7 +103,7 @@ fn run(o: Options) {
         .filter(|t| o.only.as_deref().is_none_or(|n| n == t.name))
         .collect();
     let total_weight: usize = chosen.iter().map(|t| t.weight).sum();
-    let shares: Vec<Share> = chosen
+    let mut shares: Vec<Share> = chosen
         .iter()
         .enumerate()
         .map(|(i, t)| Share {
@@ -112,6 +112,12 @@ fn run(o: Options) {
             seed: o.seed.wrapping_mul(1000).wrapping_add(i as u64),
         })
         .collect();
+    // What the division left over goes to the first shares, one each, so
+    // that the shares add up to --execs.
+    let given: u64 = shares.iter().map(|s| s.execs).sum();
+    for s in shares.iter_mut().take((o.execs - given) as usize) {
+        s.execs += 1;
+    }
     let _ = std::fs::create_dir_all(&o.crashes);
     let start = Instant::now();
     let queue = std::sync::Mutex::new(shares.iter().collect::<Vec<_>>());

@@ -173,9 +173,9 @@ fn write(path: &Path, bytes: &[u8]) {
     let _ = std::fs::write(path, bytes);
 }
 
-/// A valid sidecar for a stack of `captures` captures in DV with no ADC, and
-/// no truth: what the data targets read their arrays with.
-const PLAIN_SIDECAR: &str = r#"{"format": "multicapture-stack", "version": 1, "mode": "nondestructive", "units": "dv", "tau_s": 0.01, "read_noise_e": 5.0, "gain_e_per_dv": 2.0, "adc_bits": null, "full_well_e": null, "cds_applied": true}"#;
+/// A valid sidecar for a stack in DV with no ADC and no truth: what the
+/// data targets read their arrays with.
+pub const PLAIN_SIDECAR: &str = r#"{"format": "multicapture-stack", "version": 1, "mode": "nondestructive", "units": "dv", "tau_s": 0.01, "read_noise_e": 5.0, "gain_e_per_dv": 2.0, "adc_bits": null, "full_well_e": null, "cds_applied": true}"#;
 
 fn run_npy(input: &[u8], work: &Path) -> String {
     let p = work.join("a.npy");

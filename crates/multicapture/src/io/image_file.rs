@@ -397,6 +397,11 @@ fn write_png16(path: &Path, image: &Array2<f32>) -> Result<()> {
 fn tiff_err(path: &Path, e: tiff::TiffError) -> Error {
     match e {
         tiff::TiffError::IoError(io) => Error::io(path, io),
+        tiff::TiffError::LimitsExceeded => Error::format(
+            path,
+            "TIFF: a tag or a compressed strip declares more data than the decoder allows \
+             (the larger of its defaults and the file's length, within the memory limit)",
+        ),
         other => Error::format(path, format!("TIFF: {other}")),
     }
 }
@@ -412,18 +417,45 @@ pub(crate) fn read_tiff_pages(path: &Path) -> Result<Vec<Array2<f32>>> {
 /// [`crate::stack::MAX_CAPTURES`] reads.
 const MAX_TIFF_PAGES: usize = crate::stack::MAX_CAPTURES + 1;
 
-/// A TIFF decoder whose own buffer limit is the memory limit in force (its
-/// default, 256 MB, would refuse large real frames).
+/// The limits of a TIFF decoder for a file of `file_len` bytes while it
+/// reads tags (IFDs): what a tag's declared count may make it allocate
+/// before the tag's data is read is the default's 256 MiB, or the file's
+/// length where that is larger (a tag's values are in the file), and never
+/// more than the memory limit in force. A page is decoded with
+/// [`page_limits`] instead.
+fn tag_limits(file_len: u64) -> Result<tiff::decoder::Limits> {
+    let mut limits = tiff::decoder::Limits::default();
+    let cap = crate::limits::max_memory_bytes()?;
+    let within = |default: usize| {
+        let bytes = (default as u64).max(file_len).min(cap);
+        usize::try_from(bytes).unwrap_or(usize::MAX)
+    };
+    limits.decoding_buffer_size = within(limits.decoding_buffer_size);
+    limits.intermediate_buffer_size = within(limits.intermediate_buffer_size);
+    Ok(limits)
+}
+
+/// The limits while a page is decoded, once its declared size has been
+/// checked against the memory limit: the decoded page may be as large as
+/// that limit (a compressed page may be far larger than its file).
+fn page_limits(file_len: u64) -> Result<tiff::decoder::Limits> {
+    let mut limits = tag_limits(file_len)?;
+    limits.decoding_buffer_size =
+        usize::try_from(crate::limits::max_memory_bytes()?).unwrap_or(usize::MAX);
+    Ok(limits)
+}
+
+/// A TIFF decoder for the file at `path`, with [`tag_limits`].
 pub(crate) fn tiff_decoder<R: Read + Seek>(
     path: &Path,
     reader: R,
 ) -> Result<tiff::decoder::Decoder<R>> {
-    let limit = crate::limits::max_memory_bytes()?;
-    let mut limits = tiff::decoder::Limits::default();
-    limits.decoding_buffer_size = usize::try_from(limit).unwrap_or(usize::MAX);
+    let file_len = std::fs::metadata(path)
+        .map_err(|e| Error::io(path, e))?
+        .len();
     Ok(tiff::decoder::Decoder::new(reader)
         .map_err(|e| tiff_err(path, e))?
-        .with_limits(limits))
+        .with_limits(tag_limits(file_len)?))
 }
 
 /// Decodes the first `max_pages` pages (at least one) of a TIFF. Before each
@@ -431,6 +463,7 @@ pub(crate) fn tiff_decoder<R: Read + Seek>(
 /// and the stack built from them) are checked against the memory limit.
 fn read_tiff_up_to(path: &Path, max_pages: usize) -> Result<Vec<Array2<f32>>> {
     let file = File::open(path).map_err(|e| Error::io(path, e))?;
+    let file_len = file.metadata().map_err(|e| Error::io(path, e))?.len();
     let mut dec = tiff_decoder(path, BufReader::new(file))?;
     let mut pages: Vec<Array2<f32>> = Vec::new();
     let mut total_px: u128 = 0;
@@ -446,6 +479,7 @@ fn read_tiff_up_to(path: &Path, max_pages: usize) -> Result<Vec<Array2<f32>>> {
             ),
             total_px.checked_mul(8),
         )?;
+        dec = dec.with_limits(page_limits(file_len)?);
         pages.push(read_tiff_page(path, page, &mut dec)?);
         if !dec.more_images() || pages.len() >= max_pages {
             break;
@@ -459,6 +493,7 @@ fn read_tiff_up_to(path: &Path, max_pages: usize) -> Result<Vec<Array2<f32>>> {
                 ),
             ));
         }
+        dec = dec.with_limits(tag_limits(file_len)?);
         dec.next_image().map_err(|e| tiff_err(path, e))?;
     }
     Ok(pages)
