@@ -208,6 +208,30 @@ fn sidecar_fields(rng: &mut Rng, captures: usize, truth: bool) -> Vec<(String, S
         ),
         ("cds_applied".into(), format!("{}", rng.one_in(2))),
     ];
+    if rng.one_in(3) {
+        // Files that `stack_files` in the targets writes, or not.
+        let files = [
+            "s.prnu.npy",
+            "s.dsnu.npy",
+            "s.wrong-size.npy",
+            "s.truth.npy",
+            "gone.npy",
+            "s.npy",
+            "/dev/zero",
+            "",
+        ];
+        let mut maps = Vec::new();
+        if rng.one_in(2) {
+            maps.push(format!("\"response\": \"{}\"", rng.pick(&files)));
+        }
+        if rng.one_in(2) {
+            maps.push(format!("\"dark_offset_e\": \"{}\"", rng.pick(&files)));
+        }
+        if rng.one_in(8) {
+            maps.push("\"gain\": 1".into());
+        }
+        f.push(("pixel_maps".into(), format!("{{{}}}", maps.join(", "))));
+    }
     if rng.one_in(2) {
         f.push((
             "adc_rounding".into(),
@@ -275,8 +299,15 @@ pub fn sidecar(rng: &mut Rng, captures: usize) -> Vec<u8> {
                 fields[i].1 = json_value(rng);
             }
             _ => fields.push((
-                rng.pick(&["adc_rouding", "comment", "truth", "format", ""])
-                    .to_string(),
+                rng.pick(&[
+                    "adc_rouding",
+                    "comment",
+                    "truth",
+                    "format",
+                    "pixel_maps",
+                    "",
+                ])
+                .to_string(),
                 json_value(rng),
             )),
         }
@@ -563,9 +594,10 @@ pub fn cli(rng: &mut Rng) -> Vec<u8> {
 }
 
 /// A small stack and its sensor, for the reconstruction target: parameter
-/// bytes (read by [`crate::targets`]) and the frames' values.
+/// bytes (read by [`crate::targets`]), the frames' values, then values for
+/// a response map and a dark-offset map (the parameters say which are used).
 pub fn small_stack(rng: &mut Rng) -> Vec<u8> {
-    let params = rng.bytes(16);
+    let params = rng.bytes(17);
     let frames = rng.range(3, 10);
     let rows = rng.range(1, 8);
     let cols = rng.range(1, 8);
@@ -577,6 +609,21 @@ pub fn small_stack(rng: &mut Rng) -> Vec<u8> {
                 value(rng) as f32
             } else {
                 (k as f32 * step + rng.unit() as f32 * 10.0).floor()
+            };
+            data.extend(v.to_le_bytes());
+        }
+    }
+    // Within the valid ranges (a response near 1, an offset of a few tens of
+    // electrons), but for one value of any kind in one map of eight.
+    for map in 0..2 {
+        let wild = rng.one_in(8).then(|| rng.below(rows * cols));
+        for i in 0..rows * cols {
+            let v = if wild == Some(i) {
+                value(rng) as f32
+            } else if map == 0 {
+                0.8 + 0.4 * rng.unit() as f32
+            } else {
+                (rng.unit() * 60.0 - 10.0) as f32
             };
             data.extend(v.to_le_bytes());
         }

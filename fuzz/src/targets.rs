@@ -46,7 +46,7 @@ pub const TARGETS: &[Target] = &[
     },
     Target {
         name: "sidecar",
-        about: "sidecar JSON (and truth files it names) to read_stack",
+        about: "sidecar JSON (and the truth files and pixel maps it names) to read_stack",
         generate: |rng| generate::sidecar(rng, 4),
         run: run_sidecar,
         weight: 3,
@@ -125,7 +125,7 @@ pub const TARGETS: &[Target] = &[
     },
     Target {
         name: "reconstruct",
-        about: "small stacks with any sensor numbers to pipeline::reconstruct, every estimator and motion",
+        about: "small stacks with any sensor numbers and pixel maps to pipeline::reconstruct, every estimator and motion",
         generate: generate::small_stack,
         run: run_reconstruct,
         weight: 1,
@@ -193,7 +193,8 @@ fn run_stack_npy(input: &[u8], work: &Path) -> String {
 }
 
 /// Writes the files a sidecar of the `sidecar` target may name: a valid
-/// 5x3x4 stack `s.npy`, its truth `s.truth.npy` and a motion field.
+/// 5x3x4 stack `s.npy`, its truth `s.truth.npy`, a motion field and pixel
+/// maps (`s.prnu.npy`, `s.dsnu.npy`, and a map of the wrong size).
 fn stack_files(work: &Path) -> PathBuf {
     let p = work.join("s.npy");
     if !p.exists() {
@@ -201,6 +202,18 @@ fn stack_files(work: &Path) -> PathBuf {
         write(
             &work.join("s.truth.npy"),
             &generate::npy_f32(&[3, 4], |i| i as f32),
+        );
+        write(
+            &work.join("s.prnu.npy"),
+            &generate::npy_f32(&[3, 4], |i| 0.9 + (i % 3) as f32 * 0.1),
+        );
+        write(
+            &work.join("s.dsnu.npy"),
+            &generate::npy_f32(&[3, 4], |i| (i % 5) as f32 * 2.0),
+        );
+        write(
+            &work.join("s.wrong-size.npy"),
+            &generate::npy_f32(&[4, 3], |_| 1.0),
         );
         write(
             &work.join("s.motion.npy"),
@@ -305,6 +318,25 @@ fn run_cli(input: &[u8], _work: &Path) -> String {
 }
 
 /// The sensor numbers of a `reconstruct` input, from its parameter bytes.
+/// The pixel maps parameter byte 16 asks for (none, the response, the dark
+/// offset or both), from the values after the frames: `rows * cols` for
+/// the response, then as many for the offset (a map short of values is
+/// left out).
+fn small_maps(
+    p: &[u8],
+    values: &[f32],
+    (rows, cols): (usize, usize),
+) -> multicapture::Result<multicapture::PixelMaps> {
+    let which = p.get(16).copied().unwrap_or(0) % 4;
+    let map = |k: usize| {
+        let part = values.get(k * rows * cols..(k + 1) * rows * cols)?;
+        ndarray::Array2::from_shape_vec((rows, cols), part.to_vec()).ok()
+    };
+    let response = if which & 1 == 1 { map(0) } else { None };
+    let dark_offset_e = if which & 2 == 2 { map(1) } else { None };
+    multicapture::PixelMaps::new(response, dark_offset_e)
+}
+
 fn small_meta(p: &[u8], captures: usize) -> multicapture::StackMeta {
     use multicapture::{ReadMode, StackMeta, Units};
     let b = |i: usize| p.get(i).copied().unwrap_or(0);
@@ -375,7 +407,10 @@ fn run_reconstruct(input: &[u8], work: &Path) -> String {
         return "shape".to_string();
     };
     let meta = small_meta(params, frames.saturating_sub(1));
-    let stack = match multicapture::CaptureStack::new(array, meta) {
+    let maps = small_maps(params, &values[n..], (rows, cols));
+    let stack = match multicapture::CaptureStack::new(array, meta)
+        .and_then(|s| maps.and_then(|m| s.with_maps(m)))
+    {
         Ok(s) => s,
         Err(e) => return classify(&e.to_string(), work),
     };
