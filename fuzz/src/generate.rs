@@ -185,10 +185,22 @@ fn sidecar_fields(rng: &mut Rng, captures: usize, truth: bool) -> Vec<(String, S
             format!("\"{}\"", rng.pick(&["dv", "electrons"])),
         ),
         ("tau_s".into(), "0.01".into()),
-        ("read_noise_e".into(), format!("{}", rng.range(0, 60))),
+        // null: not yet calibrated (only `calibrate` and `info` accept it).
+        (
+            "read_noise_e".into(),
+            if rng.one_in(8) {
+                "null".into()
+            } else {
+                format!("{}", rng.range(0, 60))
+            },
+        ),
         (
             "gain_e_per_dv".into(),
-            format!("{}", 0.5 + rng.unit() * 100.0),
+            if rng.one_in(8) {
+                "null".into()
+            } else {
+                format!("{}", 0.5 + rng.unit() * 100.0)
+            },
         ),
         (
             "adc_bits".into(),
@@ -483,9 +495,26 @@ const CLI_TOKENS: &[&str] = &[
     "evaluate",
     "info",
     "demo",
+    "calibrate",
     "reproduce",
     "table1",
     "motion",
+    "robustness",
+    "--peer",
+    "--dark",
+    "--no-write",
+    "--overwrite",
+    "--report",
+    "--bins",
+    "--prnu",
+    "--dsnu",
+    "--fpn-seed",
+    "--withhold",
+    "maps",
+    "gain",
+    "--choice",
+    "--timings",
+    "--out-dir",
     "help",
     "--help",
     "-h",

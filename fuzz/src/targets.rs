@@ -227,8 +227,11 @@ fn run_sidecar(input: &[u8], work: &Path) -> String {
     let p = stack_files(work);
     let meta = work.join("m.json");
     write(&meta, input);
+    // What `calibrate` and `info` read: a sidecar whose gain or read noise
+    // is null is accepted.
+    let uncalibrated = outcome(stack_file::read_stack_uncalibrated(&p, Some(&meta)), work);
     let loaded = stack_file::read_stack(&p, Some(&meta));
-    match loaded {
+    let loaded_outcome = match loaded {
         Ok(l) => {
             // What evaluate and the oracle do with the truth.
             let _ = l.truth_image();
@@ -238,7 +241,8 @@ fn run_sidecar(input: &[u8], work: &Path) -> String {
             format!("ok | {}", outcome(truth, work))
         }
         Err(e) => classify(&e.to_string(), work),
-    }
+    };
+    format!("{uncalibrated} | {loaded_outcome}")
 }
 
 fn run_tiff_stack(input: &[u8], work: &Path) -> String {
