@@ -11,16 +11,12 @@ mod progress;
 
 use clap::{Parser, Subcommand};
 
-/// The commands, for the message when none is given.
-const COMMANDS: &str =
-    "simulate, reconstruct, evaluate, info, demo, reproduce table1, reproduce motion";
-
 /// Motion-blur-free, low-noise, high-dynamic-range stills from multi-capture sensors.
 #[derive(Parser)]
 #[command(
     name = "multicapture",
     version,
-    about = "Motion-blur-free, low-noise, high-dynamic-range stills from many fast captures of one exposure: simulate, reconstruct, evaluate, info, demo, reproduce table1 | motion",
+    about = "Motion-blur-free, low-noise, high-dynamic-range stills from many fast captures of one exposure: simulate, reconstruct, evaluate, info, calibrate, demo, reproduce table1 | motion | robustness",
     after_help = "Units: electrons inside the pipeline; images in digital values (DV) at the full exposure N*tau. Axis order (capture, row, col). Motion is the scene's displacement on the sensor, (drow, dcol) in pixels, positive = down/right.\n\nStart with `multicapture demo` (needs no data); `multicapture COMMAND --help` lists a command's flags."
 )]
 pub struct Cli {
@@ -154,7 +150,7 @@ fn missing_command_line(text: &str) -> String {
         })
         .unwrap_or_default();
     if path.len() <= 1 {
-        return format!("no command given; valid: {COMMANDS} (see --help)");
+        return format!("no command given; valid: {} (see --help)", command_list());
     }
     let mut cmd = Cli::command();
     for name in &path[1..] {
@@ -174,6 +170,29 @@ fn missing_command_line(text: &str) -> String {
         names.join(", "),
         path.join(" ")
     )
+}
+
+/// The commands, for the message when none is given: each subcommand, or
+/// each of a group's subcommands after the group's name (`reproduce
+/// table1`), as the parser defines them.
+fn command_list() -> String {
+    use clap::CommandFactory;
+    let cli = Cli::command();
+    let real = |c: &&clap::Command| c.get_name() != "help";
+    let mut names = Vec::new();
+    for c in cli.get_subcommands().filter(real) {
+        let group: Vec<String> = c
+            .get_subcommands()
+            .filter(real)
+            .map(|s| format!("{} {}", c.get_name(), s.get_name()))
+            .collect();
+        if group.is_empty() {
+            names.push(c.get_name().to_string());
+        } else {
+            names.extend(group);
+        }
+    }
+    names.join(", ")
 }
 
 /// Collapses newlines and runs of white space to single spaces.

@@ -410,8 +410,10 @@ fn messages_say_what_to_do() {
             "no command given",
             "simulate",
             "info",
+            "calibrate",
             "demo",
             "reproduce motion",
+            "reproduce robustness",
             "--help",
         ],
     );
@@ -419,7 +421,7 @@ fn messages_say_what_to_do() {
     fails(
         d,
         &["reproduce"],
-        &["reproduce: no command given", "table1, motion"],
+        &["reproduce: no command given", "table1, motion, robustness"],
     );
     std::fs::copy(d.join("s.npy"), d.join("lonely.npy")).unwrap();
     let line = fails(
@@ -450,10 +452,12 @@ fn messages_say_what_to_do() {
         "reconstruct",
         "evaluate",
         "info",
+        "calibrate",
         "demo",
         "reproduce",
         "table1",
         "motion",
+        "robustness",
         "--max-memory",
     ] {
         assert!(help.contains(word), "--help lacks {word}:\n{help}");
