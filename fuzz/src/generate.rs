@@ -659,3 +659,74 @@ pub fn small_stack(rng: &mut Rng) -> Vec<u8> {
     }
     crate::mutate::join_parts(&[params, data])
 }
+
+/// An up-the-ramp FITS file made by the library's writer: a primary header
+/// with ramp keywords (some missing, some absurd) and a 3-D or 4-D `SCI`
+/// image, sometimes with a `BITPIX` or `NAXISn` card rewritten to lie.
+pub fn fits(rng: &mut Rng) -> Vec<u8> {
+    use multicapture::io::fits::{Header, ImageHdu, Value, encode};
+    let mut h = Header::default();
+    let keys = [
+        ("TGROUP", Value::Float(rng.unit() * 20.0)),
+        ("NGROUPS", Value::Int(rng.range(0, 8) as i64)),
+        ("NINTS", Value::Int(rng.range(0, 3) as i64)),
+        ("NFRAMES", Value::Int(1)),
+        (
+            "BUNIT",
+            Value::Str(rng.pick(&["DN", "electrons", "Jy"]).to_string()),
+        ),
+        ("GAIN", Value::Float(value(rng))),
+        ("RDNOISE", Value::Float(value(rng))),
+        ("ADCBITS", Value::Int(rng.range(0, 40) as i64)),
+        ("CDSDONE", Value::Bool(rng.one_in(2))),
+    ];
+    for (k, v) in keys {
+        if !rng.one_in(5) {
+            h.set(k, v, "");
+        }
+    }
+    let ints = rng.range(1, 3);
+    let mut shape = vec![rng.range(1, 6), rng.range(1, 5), rng.range(1, 5)];
+    if rng.one_in(2) {
+        shape.insert(0, ints);
+    }
+    let n: usize = shape.iter().product();
+    let data: Vec<f32> = (0..n).map(|_| value(rng) as f32).collect();
+    let data = ndarray::ArrayD::from_shape_vec(ndarray::IxDyn(&shape), data).ok();
+    let mut bytes = encode(&[
+        ImageHdu {
+            name: String::new(),
+            header: h,
+            data: None,
+        },
+        ImageHdu {
+            name: "SCI".into(),
+            header: Header::default(),
+            data,
+        },
+    ]);
+    if rng.one_in(4) {
+        // a structural card of the SCI header rewritten
+        let card = format!(
+            "{:<8}= {:>20}",
+            rng.pick(&[
+                "BITPIX", "NAXIS", "NAXIS1", "NAXIS3", "NAXIS4", "PCOUNT", "GCOUNT"
+            ]),
+            rng.pick(&[
+                "8",
+                "16",
+                "-16",
+                "0",
+                "999",
+                "9223372036854775807",
+                "-1",
+                "'x'"
+            ])
+        );
+        let at = 2880 + 80 * rng.range(1, 8);
+        if at + card.len() <= bytes.len() {
+            bytes[at..at + card.len()].copy_from_slice(card.as_bytes());
+        }
+    }
+    bytes
+}

@@ -59,6 +59,13 @@ pub const TARGETS: &[Target] = &[
         weight: 2,
     },
     Target {
+        name: "fits-stack",
+        about: "up-the-ramp FITS files (3-D or 4-D, any BITPIX, keywords) to read_stack",
+        generate: generate::fits,
+        run: run_fits_stack,
+        weight: 2,
+    },
+    Target {
         name: "frame-folder",
         about: "folders of three PNG/TIFF frames to read_stack",
         generate: |rng| {
@@ -190,6 +197,13 @@ fn run_stack_npy(input: &[u8], work: &Path) -> String {
     write(&p, input);
     write(&work.join("s.json"), PLAIN_SIDECAR.as_bytes());
     outcome(stack_file::read_stack(&p, None), work)
+}
+
+fn run_fits_stack(input: &[u8], work: &Path) -> String {
+    let p = work.join("r.fits");
+    write(&p, input);
+    let _ = std::fs::remove_file(work.join("r.json"));
+    outcome(stack_file::read_stack_uncalibrated(&p, None), work)
 }
 
 /// Writes the files a sidecar of the `sidecar` target may name: a valid

@@ -13,8 +13,9 @@ use crate::progress::TerminalProgress;
 /// Flags of `reconstruct`.
 #[derive(clap::Args)]
 pub struct Args {
-    /// The stack: NAME.npy (sidecar NAME.json beside it), NAME.json, a
-    /// multi-page TIFF or a folder of frames (these two need --meta). With
+    /// The stack: NAME.npy (sidecar NAME.json beside it), NAME.json, an
+    /// up-the-ramp NAME.fits, a multi-page TIFF or a folder of frames (these
+    /// two need --meta). With
     /// --out-dir: any number of stacks, each a NAME.npy, a glob of them
     /// ('runs/*.npy', quoted; wildcards * and ? in the file name) or a
     /// folder (its NAME.npy files with a NAME.json beside them).
@@ -37,7 +38,9 @@ pub struct Args {
     #[arg(long)]
     pub motion: Option<String>,
     /// Output image, by extension: .exr or .tif (f32), .npy (f32), .png
-    /// (16-bit, clipped). DV at the full exposure N*tau; may exceed the ADC range.
+    /// (16-bit, clipped). DV at the full exposure N*tau; may exceed the ADC
+    /// range. .fits: the rate (DN/s) and its variance (SCI and VAR
+    /// extensions), every integration of an up-the-ramp input.
     #[arg(long, value_name = "IMAGE", required_unless_present = "out_dir")]
     pub out: Option<PathBuf>,
     /// Batch mode: reconstruct every stack given into DIR/NAME.EXT (EXT
@@ -201,7 +204,11 @@ pub fn run_one(
     quiet: bool,
 ) -> Result<Vec<String>> {
     let estimator = opts.estimator;
-    require_ext("--out", &job.out, &["exr", "tif", "tiff", "npy", "png"])?;
+    require_ext(
+        "--out",
+        &job.out,
+        &["exr", "tif", "tiff", "npy", "png", "fits"],
+    )?;
     let npy_outputs = [
         ("--variance", &job.variance),
         ("--chi2", &job.chi2),
@@ -308,7 +315,34 @@ pub fn run_one(
     // Every output is first written (each atomically) under a hidden staging
     // name beside its target; only when all are complete are they renamed
     // into place. A failed run leaves no output and replaces no earlier file.
-    let written = write_outputs(job, &out);
+    // an up-the-ramp file's other integrations: into a .fits rate cube
+    let mut others = Vec::new();
+    if !loaded.other_integrations.is_empty() {
+        if is_fits(&job.out) {
+            for s in &loaded.other_integrations {
+                others.push(pipeline::reconstruct(s, None, opts, &progress)?);
+            }
+        } else {
+            warnings.push(format!(
+                "{} has {} integrations; {} holds the first (a .fits output holds them all)",
+                job.stack.display(),
+                loaded.other_integrations.len() + 1,
+                job.out.display()
+            ));
+        }
+    }
+    let what = format!(
+        "{} estimator, {} motion",
+        opts.estimator.name(),
+        opts.motion.name()
+    );
+    let fits = FitsOut {
+        meta: loaded.stack.meta(),
+        captures: loaded.stack.captures(),
+        others: &others,
+        what: &what,
+    };
+    let written = write_outputs(job, &out, &fits);
     if written.is_err() {
         for p in &outputs {
             let _ = std::fs::remove_file(staging_path(p));
@@ -373,9 +407,32 @@ fn stage(target: &Path, write: impl FnOnce(&Path) -> multicapture::Result<()>) -
 
 /// Writes the image and every diagnostic the flags ask for, each to its
 /// staging path.
-fn write_outputs(job: &Job, out: &pipeline::ReconstructOutput) -> Result<()> {
+/// What a `.fits` rate output needs besides the reconstruction.
+struct FitsOut<'a> {
+    meta: &'a multicapture::StackMeta,
+    captures: usize,
+    /// The reconstructions of the other integrations.
+    others: &'a [pipeline::ReconstructOutput],
+    what: &'a str,
+}
+
+fn is_fits(p: &Path) -> bool {
+    p.extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| e.eq_ignore_ascii_case("fits"))
+}
+
+fn write_outputs(job: &Job, out: &pipeline::ReconstructOutput, fits: &FitsOut) -> Result<()> {
     let rec = &out.reconstruction;
-    stage(&job.out, |p| image_file::write_image(p, &rec.image_dv))?;
+    if is_fits(&job.out) {
+        let mut recs = vec![rec];
+        recs.extend(fits.others.iter().map(|o| &o.reconstruction));
+        stage(&job.out, |p| {
+            multicapture::io::ramp_fits::write_rate(p, &recs, fits.meta, fits.captures, fits.what)
+        })?;
+    } else {
+        stage(&job.out, |p| image_file::write_image(p, &rec.image_dv))?;
+    }
     if let (Some(t), Some(v)) = (&job.variance, &rec.variance_dv2) {
         stage(t, |p| image_file::write_npy_f32(p, v))?;
     }

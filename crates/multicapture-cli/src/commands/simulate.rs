@@ -169,8 +169,10 @@ pub struct Args {
     /// section keeps the true numbers).
     #[arg(long, value_name = "LIST", value_delimiter = ',')]
     pub withhold: Vec<Withheld>,
-    /// Output: writes NAME.npy, NAME.json and NAME.truth.npy.
-    #[arg(long, value_name = "NAME.npy")]
+    /// Output: writes NAME.npy (or NAME.fits: the up-the-ramp FITS layout,
+    /// one integration, with TGROUP/NGROUPS/NFRAMES keywords), NAME.json and
+    /// NAME.truth.npy.
+    #[arg(long, value_name = "NAME.npy|NAME.fits")]
     pub out: PathBuf,
     /// No progress bar.
     #[arg(long)]
@@ -193,8 +195,14 @@ fn parse_adc_gain(s: &str) -> Result<AdcGain> {
 
 /// Runs `simulate`.
 pub fn run(args: Args) -> Result<()> {
-    if args.out.extension().and_then(|e| e.to_str()) != Some("npy") {
-        bail!("--out {}: must end in .npy", args.out.display());
+    if !matches!(
+        args.out.extension().and_then(|e| e.to_str()),
+        Some("npy" | "fits")
+    ) {
+        bail!(
+            "--out {}: must end in .npy or .fits (an up-the-ramp FITS file)",
+            args.out.display()
+        );
     }
     let scene = match (&args.scene, &args.scene_frames) {
         (_, Some(dir)) => {

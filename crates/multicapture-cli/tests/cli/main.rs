@@ -9,6 +9,7 @@
 mod bad_input;
 mod batch;
 mod calibration;
+mod fits;
 mod guards;
 mod happy;
 mod help;

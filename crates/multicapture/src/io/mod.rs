@@ -17,7 +17,9 @@
 //! Scene images for the simulator are loaded by [`crate::simulate`].
 
 pub mod atomic;
+pub mod fits;
 pub mod image_file;
+pub mod ramp_fits;
 pub mod stack_file;
 
 use std::cmp::Ordering;

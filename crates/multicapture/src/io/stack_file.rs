@@ -69,6 +69,9 @@ pub struct LoadedStack {
     /// stack then holds placeholders for them (gain 1, read noise 0) until a
     /// calibration fills them in ([`crate::calibrate`]).
     pub uncalibrated: Vec<&'static str>,
+    /// An up-the-ramp FITS file's integrations after the first (which is
+    /// [`LoadedStack::stack`]), each a stack with the same sidecar.
+    pub other_integrations: Vec<CaptureStack<'static>>,
 }
 
 impl LoadedStack {
@@ -133,10 +136,16 @@ enum Source {
     Npy(PathBuf),
     Tiff(PathBuf),
     Folder(PathBuf),
+    /// An up-the-ramp FITS file ([`super::ramp_fits`]).
+    Fits(PathBuf),
 }
 
-const STACK_INPUTS: &str =
-    "NAME.npy, NAME.json, a multi-page .tif/.tiff, or a folder of .png/.tif/.tiff frames";
+/// Whether `ext` names a FITS file.
+pub fn is_fits_extension(ext: &str) -> bool {
+    matches!(ext, "fits" | "fit" | "fts")
+}
+
+const STACK_INPUTS: &str = "NAME.npy, NAME.json, an up-the-ramp NAME.fits, a multi-page .tif/.tiff, or a folder of .png/.tif/.tiff frames";
 
 /// Reads a stack.
 ///
@@ -167,7 +176,10 @@ pub fn read_stack_uncalibrated(path: &Path, meta: Option<&Path>) -> Result<Loade
 
 fn read_stack_as(path: &Path, meta: Option<&Path>, uncalibrated: bool) -> Result<LoadedStack> {
     // A missing data file is reported as such, not as a missing sidecar beside it.
-    if matches!(extension(path).as_str(), "npy" | "tif" | "tiff") {
+    if matches!(
+        extension(path).as_str(),
+        "npy" | "tif" | "tiff" | "fits" | "fit" | "fts"
+    ) {
         std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
     }
     let (source, sidecar) = if path.is_dir() {
@@ -190,6 +202,10 @@ fn read_stack_as(path: &Path, meta: Option<&Path>, uncalibrated: bool) -> Result
             "json" => (
                 Source::Npy(path.with_extension("npy")),
                 meta.unwrap_or(path).to_path_buf(),
+            ),
+            ext if is_fits_extension(ext) => (
+                Source::Fits(path.to_path_buf()),
+                meta.map_or_else(|| sidecar_path(path), Path::to_path_buf),
             ),
             "tif" | "tiff" => {
                 let sidecar = meta.ok_or_else(|| {
@@ -217,7 +233,7 @@ fn read_stack_as(path: &Path, meta: Option<&Path>, uncalibrated: bool) -> Result
         }
     };
     let data_path = match &source {
-        Source::Npy(p) | Source::Tiff(p) | Source::Folder(p) => p.clone(),
+        Source::Npy(p) | Source::Tiff(p) | Source::Folder(p) | Source::Fits(p) => p.clone(),
     };
     if let Some(m) = meta
         && !m.exists()
@@ -227,30 +243,69 @@ fn read_stack_as(path: &Path, meta: Option<&Path>, uncalibrated: bool) -> Result
             "sidecar not found (no such file; it was given as the stack's sidecar)",
         ));
     }
-    let (meta, missing) = read_sidecar_partial(&sidecar, &data_path)?;
+    // a ramp file's keywords stand in for a sidecar it does not have
+    let mut ramp = match &source {
+        Source::Fits(p) => Some(super::ramp_fits::read_ramp(p)?),
+        _ => None,
+    };
+    let (meta, missing) = match &ramp {
+        Some(r) if meta.is_none() && !sidecar.exists() => {
+            let text = super::ramp_fits::sidecar_from_keywords(&r.header, &data_path)?;
+            parse_sidecar_partial(&data_path, &text)?
+        }
+        _ => read_sidecar_partial(&sidecar, &data_path)?,
+    };
     if !missing.is_empty() && !uncalibrated {
         return Err(Error::Uncalibrated {
             path: sidecar,
             fields: missing,
         });
     }
+    let mut other_integrations = Vec::new();
     let data = match &source {
         Source::Npy(p) => read_npy_frames(p)?,
         Source::Tiff(p) => read_tiff_frames(p)?,
         Source::Folder(p) => read_folder_frames(p)?,
+        Source::Fits(_) => {
+            let r = ramp.as_mut().map(|r| std::mem::take(&mut r.integrations));
+            let mut ints = r.unwrap_or_default().into_iter();
+            let first = ints
+                .next()
+                .ok_or_else(|| Error::format(&data_path, "no integration"))?;
+            other_integrations = ints.collect();
+            first
+        }
     };
     let truth_section = meta.truth.clone();
     let map_files = meta.pixel_maps.clone();
+    let meta_for_others = meta.clone();
     let stack = CaptureStack::new(data, meta).map_err(|e| match e {
         Error::InvalidStack(msg) => Error::InvalidStack(format!("{}: {msg}", data_path.display())),
         other => other,
     })?;
     let (n, rows, cols) = (stack.captures(), stack.rows(), stack.cols());
     let base = sidecar.parent().unwrap_or_else(|| Path::new(""));
-    let stack = match map_files {
-        Some(files) => stack.with_maps(read_pixel_maps(base, &files, (rows, cols))?)?,
-        None => stack,
+    let maps = match map_files {
+        Some(files) => read_pixel_maps(base, &files, (rows, cols))?,
+        None => crate::pixel_maps::PixelMaps::none(),
     };
+    let stack = stack.with_maps(maps.clone())?;
+    let other_integrations = other_integrations
+        .into_iter()
+        .enumerate()
+        .map(|(i, d)| {
+            CaptureStack::new(d, meta_for_others.clone())
+                .map_err(|e| match e {
+                    Error::InvalidStack(msg) => Error::InvalidStack(format!(
+                        "{} integration {}: {msg}",
+                        data_path.display(),
+                        i + 2
+                    )),
+                    other => other,
+                })?
+                .with_maps(maps.clone())
+        })
+        .collect::<Result<Vec<_>>>()?;
     let mut loaded = LoadedStack {
         stack,
         truth: None,
@@ -259,6 +314,7 @@ fn read_stack_as(path: &Path, meta: Option<&Path>, uncalibrated: bool) -> Result
         missing_truth_image: None,
         missing_motion_field: None,
         uncalibrated: missing,
+        other_integrations,
     };
     let Some(t) = truth_section else {
         return Ok(loaded);
@@ -672,10 +728,11 @@ pub fn write_stack_withholding(
             format!("'{bad}'; valid: gain_e_per_dv, read_noise_e"),
         ));
     }
-    if extension(npy_path) != "npy" {
+    let fits = is_fits_extension(&extension(npy_path));
+    if extension(npy_path) != "npy" && !fits {
         return Err(Error::format(
             npy_path,
-            "a stack is written as NAME.npy (plus NAME.json); give a path ending in .npy",
+            "a stack is written as NAME.npy or an up-the-ramp NAME.fits (plus NAME.json); give a path ending in .npy or .fits",
         ));
     }
     let (n, rows, cols) = (stack.captures(), stack.rows(), stack.cols());
@@ -747,7 +804,15 @@ pub fn write_stack_withholding(
         .map_err(|e| Error::format(sidecar_path(npy_path), format!("serializing sidecar: {e}")))?;
 
     let mut staged: Vec<StagedFile> = Vec::with_capacity(6);
-    staged.push(stage_npy(npy_path, &stack.data().as_standard_layout())?);
+    if fits {
+        let bytes = super::ramp_fits::encode_ramp(npy_path, stack)?;
+        staged.push(stage(npy_path, |w| {
+            use std::io::Write;
+            w.write_all(&bytes).map_err(|e| Error::io(npy_path, e))
+        })?);
+    } else {
+        staged.push(stage_npy(npy_path, &stack.data().as_standard_layout())?);
+    }
     if let Some(g) = maps.response() {
         staged.push(stage_npy(&response_path, &g)?);
     }
