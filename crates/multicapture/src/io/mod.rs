@@ -10,6 +10,9 @@
 //!   folders of single-frame PNG/TIFF files with an explicit sidecar;
 //! - [`image_file`]: output images (EXR, TIFF, NPY, 16-bit PNG), 8-bit previews
 //!   and raw arrays (`.npy`) for the CLI's diagnostic outputs;
+//! - [`fits`]: a small FITS reader and writer (primary and image HDUs), and
+//!   [`ramp_fits`]: up-the-ramp stacks in FITS (JWST-style 4-D ramps in, the
+//!   rate image and its variance out);
 //! - [`atomic`]: every write goes to a temporary file in the target's folder,
 //!   is synced, and is renamed into place, so a failed write never leaves a
 //!   partial file.
