@@ -359,14 +359,16 @@ pub fn run_one(
 }
 
 /// Measures the gain and read noise the sidecar leaves null from the stack
-/// itself and puts them into the loaded stack; returns the line that says
-/// what was found.
+/// itself (all its integrations) and puts them into the loaded stack and
+/// its other integrations; returns the line that says what was found.
 fn calibrate_in_place(loaded: &mut multicapture::io::stack_file::LoadedStack) -> Result<String> {
     use multicapture::calibrate::{CalibrateOptions, Role, calibrate};
-    let cal = calibrate(
-        &[(&loaded.stack, Role::Scene)],
-        &CalibrateOptions::default(),
-    )?;
+    // every integration of an up-the-ramp file: one sensor
+    let inputs: Vec<_> = std::iter::once(&loaded.stack)
+        .chain(&loaded.other_integrations)
+        .map(|s| (s, Role::Scene))
+        .collect();
+    let cal = calibrate(&inputs, &CalibrateOptions::default())?;
     let missing = std::mem::take(&mut loaded.uncalibrated);
     let mut meta = loaded.stack.meta().clone();
     let written = cal.apply(&mut meta, &missing, false);
@@ -375,6 +377,9 @@ fn calibrate_in_place(loaded: &mut multicapture::io::stack_file::LoadedStack) ->
             "--calibrate: the stack does not tell its {field} ({}); measure it with `multicapture calibrate` on flat and dark series",
             cal.notes.join("; ")
         );
+    }
+    for other in &mut loaded.other_integrations {
+        other.set_meta(meta.clone())?;
     }
     loaded.stack.set_meta(meta)?;
     let s = &cal.summary;

@@ -128,3 +128,105 @@ fn every_integration_goes_into_the_rate_cube() {
     );
     assert!(r.stderr.contains("2 integrations"), "{}", r.stderr);
 }
+
+/// A ramp without GAIN and RDNOISE keywords is refused (one line saying how
+/// to calibrate); `--calibrate` measures them from all its integrations and
+/// every plane of the rate cube gets them (here two copies of one simulated
+/// integration: the same plane twice).
+#[test]
+fn calibrate_measures_every_integration() {
+    use multicapture::io::fits::{Header, ImageHdu, Value, encode};
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    ok(
+        dir,
+        &[
+            "simulate",
+            "--scene",
+            "chart:dead-leaves",
+            "--window",
+            "1,1,64,64",
+            "--captures",
+            "24",
+            "--read-noise",
+            "12",
+            "--adc-bits",
+            "14",
+            "--seed",
+            "2",
+            "--quiet",
+            "--out",
+            "s.npy",
+        ],
+    );
+    let l = multicapture::io::stack_file::read_stack(&dir.join("s.npy"), None).unwrap();
+    let one = l.stack.data().to_owned().into_dyn();
+    let two = ndarray::stack(ndarray::Axis(0), &[one.view(), one.view()]).unwrap();
+    let mut h = Header::default();
+    for (k, v) in [
+        ("TGROUP", Value::Float(0.01)),
+        ("ADCBITS", Value::Int(14)),
+        ("CDSDONE", Value::Bool(true)),
+        ("ADCROUND", Value::Str("floor".into())),
+        ("ADCCLIPS", Value::Bool(false)),
+    ] {
+        h.set(k, v, "");
+    }
+    let bytes = encode(&[
+        ImageHdu {
+            name: String::new(),
+            header: h,
+            data: None,
+        },
+        ImageHdu {
+            name: "SCI".into(),
+            header: Header::default(),
+            data: Some(two),
+        },
+    ]);
+    std::fs::write(dir.join("u.fits"), bytes).unwrap();
+    fails_with(
+        dir,
+        command(
+            dir,
+            &[
+                "reconstruct",
+                "u.fits",
+                "--motion",
+                "none",
+                "--out",
+                "x.fits",
+            ],
+        ),
+        &["gain_e_per_dv and read_noise_e null", "calibrate"],
+    );
+    let r = ok(
+        dir,
+        &[
+            "reconstruct",
+            "u.fits",
+            "--calibrate",
+            "--motion",
+            "none",
+            "--out",
+            "r.fits",
+        ],
+    );
+    assert!(
+        r.stderr.contains("--calibrate: gain_e_per_dv"),
+        "{}",
+        r.stderr
+    );
+    let f = multicapture::io::fits::Fits::read(&dir.join("r.fits")).unwrap();
+    let sci = f.image_f64(f.find("SCI").unwrap()).unwrap();
+    let var = f.image_f64(f.find("VAR").unwrap()).unwrap();
+    assert_eq!(sci.shape(), &[2, 64, 64]);
+    assert_eq!(
+        sci.index_axis(ndarray::Axis(0), 0),
+        sci.index_axis(ndarray::Axis(0), 1)
+    );
+    assert_eq!(
+        var.index_axis(ndarray::Axis(0), 0),
+        var.index_axis(ndarray::Axis(0), 1)
+    );
+}
