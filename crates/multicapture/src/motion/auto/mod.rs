@@ -453,35 +453,139 @@ fn translation_crb(
     }
 }
 
-/// Estimates the motion of the scene over the stack (see the module docs).
+/// Estimates the motion of the scene over the stack (see the module docs):
+/// the stages [`Setup::prepare`] (groups and templates), [`choose_global`]
+/// (the global fit and its model), [`global_per_capture`], [`local_stage`]
+/// (the local field), [`per_capture_displacement`] (the interpolation in
+/// time) and [`choose_whole_pixels`], in that order.
 pub fn estimate_motion(
     stack: &CaptureStack,
     opts: &AutoMotionOptions,
     progress: &dyn Progress,
 ) -> Result<AutoMotion> {
-    let n = stack.captures();
-    opts.validate(n)?;
-    let data = Prepared::new(stack);
-    let (rows, cols) = (data.rows, data.cols);
-    let per_capture_read = data.group_read_var(1);
-
-    // The static template: mean charge per capture over the whole exposure.
-    let mean_all = data.group_mean(&Group { a: 0, b: n });
-    let nf = n as f64;
-
-    // ---- global stage ------------------------------------------------------
-    let static_noise = NoiseModel {
-        alpha: 1.0 / nf,
-        beta: data.group_read_var(n) / (nf * nf),
+    opts.validate(stack.captures())?;
+    let setup = Setup::prepare(stack, opts);
+    let chosen = choose_global(&setup, progress);
+    let global = global_per_capture(&setup, chosen);
+    let local = local_stage(&setup, &global, progress);
+    let mut displacement = per_capture_displacement(&setup, &global.per_capture, &local)?;
+    choose_whole_pixels(&setup, &global, &local, &mut displacement);
+    let (rows, cols) = (setup.rows, setup.cols);
+    let local_mask = match &local.field {
+        Some(f) => Array2::from_shape_vec((rows, cols), f.mask.clone())
+            .map_err(|e| Error::InvalidStack(format!("internal shape error: {e}")))?,
+        None => Array2::from_elem((rows, cols), false),
     };
-    let moving_noise = NoiseModel {
-        alpha: 1.0 / nf,
-        beta: per_capture_read / nf,
-    };
-    // The smallest group whose translation bound against `tmpl` meets the
-    // target, and the pixel stride of its fits (see `fit_stride`).
-    // (group size, its fits' lattice stride, its translation bound in px)
-    let choose_group = |tmpl: &Plane, tnoise: NoiseModel| -> (usize, usize, f64) {
+    Ok(AutoMotion {
+        displacement,
+        global: global.per_capture,
+        local_mask,
+        global_significant: global.significant,
+        global_group: global.group_size,
+        local_group: local.group_size,
+        tile_px: local.tile,
+    })
+}
+
+/// What every stage of [`estimate_motion`] reads: the stack's charge per
+/// group, the static template, the noise models and the first global
+/// groups.
+struct Setup<'o> {
+    opts: &'o AutoMotionOptions,
+    data: Prepared,
+    n: usize,
+    rows: usize,
+    cols: usize,
+    /// The static template: mean charge per capture over the whole exposure.
+    mean_all: Plane,
+    /// The noise of the static template.
+    static_noise: NoiseModel,
+    /// The noise of a motion-compensated template.
+    moving_noise: NoiseModel,
+    /// Pyramid levels of the global fits.
+    levels: usize,
+    /// The first global fit's group size, its fits' lattice stride, and the
+    /// stride of its tracked start.
+    first_group: usize,
+    first_stride: usize,
+    tracked_stride: usize,
+    /// The rich model's parameters beyond the translation.
+    extra: &'static [usize],
+}
+
+impl<'o> Setup<'o> {
+    /// Stage 1, prepare groups: the charge per capture, the static template
+    /// and the smallest group whose translation bound meets the target.
+    fn prepare(stack: &CaptureStack, opts: &'o AutoMotionOptions) -> Setup<'o> {
+        let n = stack.captures();
+        let data = Prepared::new(stack);
+        let (rows, cols) = (data.rows, data.cols);
+        let per_capture_read = data.group_read_var(1);
+        let mean_all = data.group_mean(&Group { a: 0, b: n });
+        let nf = n as f64;
+        let static_noise = NoiseModel {
+            alpha: 1.0 / nf,
+            beta: data.group_read_var(n) / (nf * nf),
+        };
+        let moving_noise = NoiseModel {
+            alpha: 1.0 / nf,
+            beta: per_capture_read / nf,
+        };
+        let levels = opts.pyramid_levels.unwrap_or_else(|| {
+            let mut l = 1;
+            while l < 4 && rows.min(cols) >> l >= 16 {
+                l += 1;
+            }
+            l
+        });
+        let extra: &[usize] = if opts.model == GlobalModelKind::Euclidean {
+            &[0]
+        } else {
+            &[0, 1, 3, 4]
+        };
+        let mut setup = Setup {
+            opts,
+            data,
+            n,
+            rows,
+            cols,
+            mean_all,
+            static_noise,
+            moving_noise,
+            levels,
+            first_group: 0,
+            first_stride: 1,
+            tracked_stride: 1,
+            extra,
+        };
+        // (A first pass on fewer, larger groups would be cheaper, but a
+        // group whose captures straddle a whole-pixel step of a fine
+        // periodic texture averages the texture out, and the fit locks onto
+        // an alias: measured on the paper's checker, rmse 59 instead of 1.5.
+        // The smallest group that meets the target is also the least
+        // blurred.)
+        let (first_group, first_stride, first_crb) = match opts.global_group {
+            Some(g) => (g, 1, f64::INFINITY),
+            None => setup.choose_group(&setup.mean_all, static_noise),
+        };
+        setup.first_group = first_group;
+        setup.first_stride = first_stride;
+        setup.tracked_stride = tracked_start_stride(first_crb, first_stride);
+        setup
+    }
+
+    /// The smallest group whose translation bound against `tmpl` meets the
+    /// target: (group size, its fits' lattice stride, its translation bound
+    /// in px; see [`fit_stride`]).
+    fn choose_group(&self, tmpl: &Plane, tnoise: NoiseModel) -> (usize, usize, f64) {
+        let &Setup {
+            opts,
+            ref data,
+            n,
+            rows,
+            cols,
+            ..
+        } = self;
         let (gr, gc) = tmpl.gradient();
         let max_g = (n / 2).max(1);
         let crb = |g: usize| {
@@ -501,297 +605,354 @@ pub fn estimate_motion(
             .map_or((max_g, 1, f64::INFINITY), |(g, b)| {
                 (g, fit_stride(b, opts.target_global_px), b)
             })
+    }
+}
+
+/// Stage 2a, one global fit of model `kind`: `passes` template <-> motion
+/// iterations from `init` (one warp per group of `groups`); with
+/// `regroup`, the group size is chosen again after the first pass; a
+/// translation fit from scratch may stop early (`stopped_motionless`).
+#[allow(clippy::too_many_arguments)]
+fn global_fit(
+    setup: &Setup,
+    kind: GlobalModelKind,
+    groups: Vec<Group>,
+    stride: usize,
+    init: Vec<GlobalModel>,
+    regroup: bool,
+    passes: usize,
+    warm: bool,
+    progress: &dyn Progress,
+) -> GlobalFit {
+    let &Setup {
+        opts,
+        ref data,
+        n,
+        rows,
+        cols,
+        ref mean_all,
+        static_noise,
+        moving_noise,
+        levels,
+        tracked_stride,
+        extra,
+        ..
+    } = setup;
+    let mut stride = stride;
+    let stop_if_motionless = kind == GlobalModelKind::Translation && !warm;
+    // The first pass of a fit from scratch runs coarse to fine; later
+    // passes (and fits that start from an earlier one) start within a
+    // fraction of a pixel and use the full resolution only.
+    let settings_for = |coarse: bool, pixel_stride: usize| RegSettings {
+        kind,
+        huber_k: opts.huber_k,
+        max_iterations: if coarse { 20 } else { 8 },
+        tolerance_px: 2e-3,
+        coarsest: if coarse { levels - 1 } else { 0 },
+        finest: 0,
+        pixel_stride,
     };
-    let levels = opts.pyramid_levels.unwrap_or_else(|| {
-        let mut l = 1;
-        while l < 4 && rows.min(cols) >> l >= 16 {
-            l += 1;
+    let mut coarse = !warm;
+    let pyramids = |groups: &[Group]| -> Vec<Vec<Plane>> {
+        groups
+            .par_iter()
+            .map(|g| data.group_mean(g).pyramid(levels))
+            .collect()
+    };
+    let mut groups = groups;
+    let mut centres: Vec<f64> = groups.iter().map(Group::centre).collect();
+    let mut warps = init;
+    let mut images = pyramids(&groups);
+    let mut noise: Vec<NoiseModel> = groups.iter().map(|g| data.group_noise(g)).collect();
+    let mut template = mean_all.clone();
+    let mut tnoise = static_noise;
+    let mut fits = Vec::new();
+    let mut passes = passes;
+    let mut pass = 0;
+    let mut stopped_motionless = false;
+    while pass < passes {
+        let masked = (pass > 0)
+            .then(|| mask_outlier_tiles(&template, &images, &noise, tnoise, &warps, stride));
+        let mut settings = settings_for(coarse, stride);
+        // A refinement pass that another one follows only feeds that
+        // pass its template and its start: from the previous pass's
+        // fits (inside the basin of this loss) one Gauss-Newton step is
+        // the one-step estimator, as efficient to first order as the
+        // converged fit, and the last pass converges anyway.
+        if !coarse && pass >= 1 && pass + 1 < passes {
+            settings.max_iterations = 1;
         }
-        l
-    });
-    // (A first pass on fewer, larger groups would be cheaper, but a group
-    // whose captures straddle a whole-pixel step of a fine periodic texture
-    // averages the texture out, and the fit locks onto an alias: measured on
-    // the paper's checker, rmse 59 instead of 1.5. The smallest group that
-    // meets the target is also the least blurred.)
-    let (first_group, first_stride, first_crb) = match opts.global_group {
-        Some(g) => (g, 1, f64::INFINITY),
-        None => choose_group(&mean_all, static_noise),
-    };
-    let tracked_stride = tracked_start_stride(first_crb, first_stride);
-    // the rich model's parameters beyond the translation
-    let extra: &[usize] = if opts.model == GlobalModelKind::Euclidean {
-        &[0]
-    } else {
-        &[0, 1, 3, 4]
-    };
-    // One global fit of model `kind`: `passes` template <-> motion
-    // iterations from `init` (one warp per group of `groups`); with
-    // `regroup`, the group size is chosen again after the first pass; a
-    // translation fit from scratch may stop early (`stopped_motionless`).
-    let run = |kind: GlobalModelKind,
-               groups: Vec<Group>,
-               stride: usize,
-               init: Vec<GlobalModel>,
-               regroup: bool,
-               passes: usize,
-               warm: bool|
-     -> GlobalFit {
-        let mut stride = stride;
-        let stop_if_motionless = kind == GlobalModelKind::Translation && !warm;
-        // The first pass of a fit from scratch runs coarse to fine; later
-        // passes (and fits that start from an earlier one) start within a
-        // fraction of a pixel and use the full resolution only.
-        let settings_for = |coarse: bool, pixel_stride: usize| RegSettings {
-            kind,
-            huber_k: opts.huber_k,
-            max_iterations: if coarse { 20 } else { 8 },
-            tolerance_px: 2e-3,
-            coarsest: if coarse { levels - 1 } else { 0 },
-            finest: 0,
-            pixel_stride,
-        };
-        let mut coarse = !warm;
-        let pyramids = |groups: &[Group]| -> Vec<Vec<Plane>> {
-            groups
-                .par_iter()
-                .map(|g| data.group_mean(g).pyramid(levels))
+        coarse = false;
+        let from_scratch = pass == 0 && settings.coarsest > 0;
+        let tpyr = template_pyramid(masked.as_ref().unwrap_or(&template), settings.coarsest + 1);
+        let fit_all = |settings: &RegSettings, from: &[GlobalModel]| -> Vec<global::Registration> {
+            (0..groups.len())
+                .into_par_iter()
+                .map(|j| {
+                    let nm = noise[j].plus(tnoise);
+                    global::register(&tpyr, &images[j], nm, &from[j], settings)
+                })
                 .collect()
         };
-        let mut groups = groups;
-        let mut centres: Vec<f64> = groups.iter().map(Group::centre).collect();
-        let mut warps = init;
-        let mut images = pyramids(&groups);
-        let mut noise: Vec<NoiseModel> = groups.iter().map(|g| data.group_noise(g)).collect();
-        let mut template = mean_all.clone();
-        let mut tnoise = static_noise;
-        let mut fits = Vec::new();
-        let mut passes = passes;
-        let mut pass = 0;
-        let mut stopped_motionless = false;
-        while pass < passes {
-            let masked = (pass > 0)
-                .then(|| mask_outlier_tiles(&template, &images, &noise, tnoise, &warps, stride));
-            let mut settings = settings_for(coarse, stride);
-            // A refinement pass that another one follows only feeds that
-            // pass its template and its start: from the previous pass's
-            // fits (inside the basin of this loss) one Gauss-Newton step is
-            // the one-step estimator, as efficient to first order as the
-            // converged fit, and the last pass converges anyway.
-            if !coarse && pass >= 1 && pass + 1 < passes {
-                settings.max_iterations = 1;
+        if !from_scratch {
+            fits = fit_all(&settings, &warps);
+        } else {
+            fits = first_pass_from_scratch(
+                setup,
+                FitView {
+                    groups: &groups,
+                    means: Vec::new(),
+                    stride,
+                    warps: &warps,
+                    template: &template,
+                },
+                &images,
+                &noise,
+                &settings,
+                &settings_for(false, tracked_stride),
+                &fit_all,
+            );
+        }
+        let previous = std::mem::take(&mut warps);
+        let fitted: Vec<GlobalModel> = fits.iter().map(|f| f.warp).collect();
+        warps = referred_to_capture_1(&fitted, &centres);
+        let change = previous
+            .iter()
+            .zip(&warps)
+            .map(|(a, b)| warp_distance(a, b, rows, cols))
+            .fold(0.0, f64::max);
+        progress.inc(1);
+        pass += 1;
+        template = compensated_mean(&images, &groups, |j| warps[j], rows, cols);
+        // A refinement pass that moved no group's warp by as much as the
+        // precision target has converged: the next one would move them
+        // by a fraction of that again (measured: 0.0096 px, then 0.0017,
+        // against a target of 0.02 on a 256x256x16 textured stack), far
+        // inside the fits' own noise.
+        if pass >= 2 && change < opts.target_global_px {
+            break;
+        }
+        // A scene that stands still (at this SNR) need not be refined
+        // further: where, after a pass of a translation fit from
+        // scratch, neither the translation nor the richer model's
+        // pre-test passes at the pre-test's lowered threshold, the next
+        // passes would only re-fit noise, and the fit ends as not
+        // significant either way. (After the first pass the tracked
+        // start's fits, each against a running mean of few groups, can
+        // jitter more than their information says; a static scene then
+        // stops after the first refinement pass.)
+        if stop_if_motionless && pass < passes {
+            let lowered = (opts.significance_sigma - PRETEST_MARGIN_SIGMA).max(0.0);
+            let may_move = wald_significant(&fits, &[0, 1], lowered)
+                || (opts.model != GlobalModelKind::Translation
+                    && rich_model_may_help(
+                        data,
+                        FitView {
+                            groups: &groups,
+                            means: images.iter().map(|p| &p[0]).collect(),
+                            stride,
+                            warps: &warps,
+                            template: &template,
+                        },
+                        opts.model,
+                        extra,
+                        moving_noise,
+                        opts,
+                    ));
+            if !may_move {
+                stopped_motionless = true;
+                break;
             }
-            coarse = false;
-            let from_scratch = pass == 0 && settings.coarsest > 0;
-            let tpyr =
-                template_pyramid(masked.as_ref().unwrap_or(&template), settings.coarsest + 1);
-            let fit_all =
-                |settings: &RegSettings, from: &[GlobalModel]| -> Vec<global::Registration> {
-                    (0..groups.len())
-                        .into_par_iter()
-                        .map(|j| {
-                            let nm = noise[j].plus(tnoise);
-                            global::register(&tpyr, &images[j], nm, &from[j], settings)
-                        })
-                        .collect()
-                };
-            if !from_scratch {
-                fits = fit_all(&settings, &warps);
-            } else {
-                // The mean of all captures is blurred by the motion itself; a
-                // fine periodic texture can average out in it (and in coarse
-                // pyramid levels) entirely. Tracking group to group from the
-                // previous motion does not depend on it: keep whichever start
-                // fits the data better. The usual start's coarse levels run
-                // beside the tracking (whose group-to-group sequence leaves
-                // a core idle at times).
-                let (coarse_fits, tracked) = rayon::join(
-                    || {
-                        fit_all(
-                            &RegSettings {
-                                finest: 1,
-                                ..settings
-                            },
-                            &warps,
-                        )
-                    },
-                    || {
-                        track_groups(
-                            &images,
-                            &groups,
-                            &noise,
-                            &data,
-                            &RegSettings {
-                                pixel_stride: tracked_stride,
-                                ..settings
-                            },
-                            &settings_for(false, tracked_stride),
-                            opts.huber_k,
-                        )
-                    },
-                );
-                fits = coarse_fits;
-                // Where the usual start's coarse levels already end within
-                // `SAME_BASIN_PX` of the tracked fits in every group (both
-                // referred to capture 1), the two starts lie in the same
-                // basin of the refinement passes that follow, which take
-                // either to the same optimum: the tracked fits (finest level
-                // done) go on, and the usual start's finest level and the
-                // comparison are not run.
-                let coarse_warps: Vec<GlobalModel> = fits.iter().map(|f| f.warp).collect();
-                let tracked_warps: Vec<GlobalModel> = tracked.iter().map(|f| f.warp).collect();
-                let same_basin = referred_to_capture_1(&coarse_warps, &centres)
+        }
+        tnoise = moving_noise;
+        // The first template is blurred by the motion itself; with the
+        // sharp compensated one a smaller group may meet the target
+        // (groups of single captures cannot get smaller).
+        if pass == 1 && regroup && groups[0].size() > 1 {
+            let (g2, stride2, _) = setup.choose_group(&template, tnoise);
+            if g2 < groups[0].size() {
+                stride = stride2;
+                let new_groups = make_groups(n, g2);
+                warps = new_groups
                     .iter()
-                    .zip(referred_to_capture_1(&tracked_warps, &centres))
-                    .all(|(a, b)| warp_distance(a, &b, rows, cols) < SAME_BASIN_PX);
-                if same_basin {
-                    fits = tracked;
-                } else {
-                    // the tracked fits on the lattice the comparison is
-                    // made on (a sparser lattice's fits sit a few of its
-                    // standard deviations off the optimum of this one)
-                    let tracked = if tracked_stride > stride {
-                        let t =
-                            compensated_mean(&images, &groups, |j| tracked_warps[j], rows, cols);
-                        let tpyr = template_pyramid(&t, 1);
-                        (0..groups.len())
-                            .into_par_iter()
-                            .map(|j| {
-                                global::register(
-                                    &tpyr,
-                                    &images[j],
-                                    noise[j].plus(moving_noise),
-                                    &tracked_warps[j],
-                                    &RegSettings {
-                                        coarsest: 0,
-                                        ..settings
-                                    },
-                                )
-                            })
-                            .collect()
-                    } else {
-                        tracked
-                    };
-                    fits = fit_all(
+                    .map(|g| {
+                        let (s, w) = time_weights(&centres, g.centre());
+                        GlobalModel::lerp(&warps[s], &warps[s + 1], w)
+                    })
+                    .collect();
+                groups = new_groups;
+                centres = groups.iter().map(Group::centre).collect();
+                images = pyramids(&groups);
+                noise = groups.iter().map(|g| data.group_noise(g)).collect();
+                passes = passes.max(2);
+                coarse = true;
+            }
+        }
+    }
+    GlobalFit {
+        groups,
+        means: images.into_iter().map(|mut p| p.swap_remove(0)).collect(),
+        stride,
+        warps,
+        fits,
+        template,
+        stopped_motionless,
+    }
+}
+
+/// The first pass of a global fit from scratch (in [`global_fit`]): the
+/// usual start (the static template's coarse levels) and the tracked start
+/// (group to group from the previous motion), whichever fits the data
+/// better.
+fn first_pass_from_scratch(
+    setup: &Setup,
+    start: FitView,
+    images: &[Vec<Plane>],
+    noise: &[NoiseModel],
+    settings: &RegSettings,
+    tracked_settings: &RegSettings,
+    fit_all: &(dyn Fn(&RegSettings, &[GlobalModel]) -> Vec<global::Registration> + Sync),
+) -> Vec<global::Registration> {
+    let &Setup {
+        opts,
+        ref data,
+        rows,
+        cols,
+        moving_noise,
+        tracked_stride,
+        ..
+    } = setup;
+    let (groups, warps, stride) = (start.groups, start.warps, start.stride);
+    let centres: Vec<f64> = groups.iter().map(Group::centre).collect();
+    let settings = *settings;
+    let kind = settings.kind;
+    // The mean of all captures is blurred by the motion itself; a
+    // fine periodic texture can average out in it (and in coarse
+    // pyramid levels) entirely. Tracking group to group from the
+    // previous motion does not depend on it: keep whichever start
+    // fits the data better. The usual start's coarse levels run
+    // beside the tracking (whose group-to-group sequence leaves
+    // a core idle at times).
+    let (coarse_fits, tracked) = rayon::join(
+        || {
+            fit_all(
+                &RegSettings {
+                    finest: 1,
+                    ..settings
+                },
+                warps,
+            )
+        },
+        || {
+            track_groups(
+                images,
+                groups,
+                noise,
+                data,
+                &RegSettings {
+                    pixel_stride: tracked_stride,
+                    ..settings
+                },
+                tracked_settings,
+                opts.huber_k,
+            )
+        },
+    );
+    let mut fits = coarse_fits;
+    // Where the usual start's coarse levels already end within
+    // `SAME_BASIN_PX` of the tracked fits in every group (both
+    // referred to capture 1), the two starts lie in the same
+    // basin of the refinement passes that follow, which take
+    // either to the same optimum: the tracked fits (finest level
+    // done) go on, and the usual start's finest level and the
+    // comparison are not run.
+    let coarse_warps: Vec<GlobalModel> = fits.iter().map(|f| f.warp).collect();
+    let tracked_warps: Vec<GlobalModel> = tracked.iter().map(|f| f.warp).collect();
+    let same_basin = referred_to_capture_1(&coarse_warps, &centres)
+        .iter()
+        .zip(referred_to_capture_1(&tracked_warps, &centres))
+        .all(|(a, b)| warp_distance(a, &b, rows, cols) < SAME_BASIN_PX);
+    if same_basin {
+        fits = tracked;
+    } else {
+        // the tracked fits on the lattice the comparison is
+        // made on (a sparser lattice's fits sit a few of its
+        // standard deviations off the optimum of this one)
+        let tracked = if tracked_stride > stride {
+            let t = compensated_mean(images, groups, |j| tracked_warps[j], rows, cols);
+            let tpyr = template_pyramid(&t, 1);
+            (0..groups.len())
+                .into_par_iter()
+                .map(|j| {
+                    global::register(
+                        &tpyr,
+                        &images[j],
+                        noise[j].plus(moving_noise),
+                        &tracked_warps[j],
                         &RegSettings {
                             coarsest: 0,
                             ..settings
                         },
-                        &coarse_warps,
-                    );
-                    let loss = |f: &[global::Registration]| {
-                        let w: Vec<GlobalModel> = f.iter().map(|r| r.warp).collect();
-                        let t = compensated_mean(&images, &groups, |j| w[j], rows, cols);
-                        sum_over_groups(groups.len(), |j| {
-                            group_loss(
-                                &t,
-                                moving_noise,
-                                &images[j][0],
-                                noise[j],
-                                &w[j],
-                                opts.huber_k,
-                                stride,
-                            )
-                        })
-                    };
-                    // Both are fits of `m` parameters per group to noisy data;
-                    // the tracked start must win by more than chance would give
-                    // `m J` extra free parameters (a likelihood-ratio margin), so
-                    // that on a scene without the information to tell (noise, a
-                    // flat region) the usual start stands.
-                    let dof = (kind.parameters() * groups.len()) as f64;
-                    let margin = dof + opts.significance_sigma * (2.0 * dof).sqrt();
-                    if loss(&tracked) < loss(&fits) - margin {
-                        fits = tracked;
-                    }
-                }
-            }
-            let previous = std::mem::take(&mut warps);
-            let fitted: Vec<GlobalModel> = fits.iter().map(|f| f.warp).collect();
-            warps = referred_to_capture_1(&fitted, &centres);
-            let change = previous
-                .iter()
-                .zip(&warps)
-                .map(|(a, b)| warp_distance(a, b, rows, cols))
-                .fold(0.0, f64::max);
-            progress.inc(1);
-            pass += 1;
-            template = compensated_mean(&images, &groups, |j| warps[j], rows, cols);
-            // A refinement pass that moved no group's warp by as much as the
-            // precision target has converged: the next one would move them
-            // by a fraction of that again (measured: 0.0096 px, then 0.0017,
-            // against a target of 0.02 on a 256x256x16 textured stack), far
-            // inside the fits' own noise.
-            if pass >= 2 && change < opts.target_global_px {
-                break;
-            }
-            // A scene that stands still (at this SNR) need not be refined
-            // further: where, after a pass of a translation fit from
-            // scratch, neither the translation nor the richer model's
-            // pre-test passes at the pre-test's lowered threshold, the next
-            // passes would only re-fit noise, and the fit ends as not
-            // significant either way. (After the first pass the tracked
-            // start's fits, each against a running mean of few groups, can
-            // jitter more than their information says; a static scene then
-            // stops after the first refinement pass.)
-            if stop_if_motionless && pass < passes {
-                let lowered = (opts.significance_sigma - PRETEST_MARGIN_SIGMA).max(0.0);
-                let may_move = wald_significant(&fits, &[0, 1], lowered)
-                    || (opts.model != GlobalModelKind::Translation
-                        && rich_model_may_help(
-                            &data,
-                            FitView {
-                                groups: &groups,
-                                means: images.iter().map(|p| &p[0]).collect(),
-                                stride,
-                                warps: &warps,
-                                template: &template,
-                            },
-                            opts.model,
-                            extra,
-                            moving_noise,
-                            opts,
-                        ));
-                if !may_move {
-                    stopped_motionless = true;
-                    break;
-                }
-            }
-            tnoise = moving_noise;
-            // The first template is blurred by the motion itself; with the
-            // sharp compensated one a smaller group may meet the target
-            // (groups of single captures cannot get smaller).
-            if pass == 1 && regroup && groups[0].size() > 1 {
-                let (g2, stride2, _) = choose_group(&template, tnoise);
-                if g2 < groups[0].size() {
-                    stride = stride2;
-                    let new_groups = make_groups(n, g2);
-                    warps = new_groups
-                        .iter()
-                        .map(|g| {
-                            let (s, w) = time_weights(&centres, g.centre());
-                            GlobalModel::lerp(&warps[s], &warps[s + 1], w)
-                        })
-                        .collect();
-                    groups = new_groups;
-                    centres = groups.iter().map(Group::centre).collect();
-                    images = pyramids(&groups);
-                    noise = groups.iter().map(|g| data.group_noise(g)).collect();
-                    passes = passes.max(2);
-                    coarse = true;
-                }
-            }
+                    )
+                })
+                .collect()
+        } else {
+            tracked
+        };
+        fits = fit_all(
+            &RegSettings {
+                coarsest: 0,
+                ..settings
+            },
+            &coarse_warps,
+        );
+        let loss = |f: &[global::Registration]| {
+            let w: Vec<GlobalModel> = f.iter().map(|r| r.warp).collect();
+            let t = compensated_mean(images, groups, |j| w[j], rows, cols);
+            sum_over_groups(groups.len(), |j| {
+                group_loss(
+                    &t,
+                    moving_noise,
+                    &images[j][0],
+                    noise[j],
+                    &w[j],
+                    opts.huber_k,
+                    stride,
+                )
+            })
+        };
+        // Both are fits of `m` parameters per group to noisy data;
+        // the tracked start must win by more than chance would give
+        // `m J` extra free parameters (a likelihood-ratio margin), so
+        // that on a scene without the information to tell (noise, a
+        // flat region) the usual start stands.
+        let dof = (kind.parameters() * groups.len()) as f64;
+        let margin = dof + opts.significance_sigma * (2.0 * dof).sqrt();
+        if loss(&tracked) < loss(&fits) - margin {
+            fits = tracked;
         }
-        GlobalFit {
-            groups,
-            means: images.into_iter().map(|mut p| p.swap_remove(0)).collect(),
-            stride,
-            warps,
-            fits,
-            template,
-            stopped_motionless,
-        }
-    };
+    }
+    fits
+}
+
+/// Stage 2b, the global model: a translation fit first, a richer model only
+/// where its extra parameters are significant, and no global motion where
+/// neither is or where the fit explains the data worse than the static
+/// template.
+fn choose_global(setup: &Setup, progress: &dyn Progress) -> Option<GlobalFit> {
+    let &Setup {
+        opts,
+        ref data,
+        n,
+        rows,
+        cols,
+        ref mean_all,
+        moving_noise,
+        extra,
+        first_group,
+        first_stride,
+        ..
+    } = setup;
     let first_groups = make_groups(n, first_group);
     let mut chosen: Option<GlobalFit> = None;
     if opts.model != GlobalModelKind::None && first_groups.len() >= 2 {
@@ -800,7 +961,8 @@ pub fn estimate_motion(
         // are significant (nested Wald test), since each extra parameter
         // costs accuracy when the motion does not need it.
         let m = first_groups.len();
-        let translation = run(
+        let translation = global_fit(
+            setup,
             GlobalModelKind::Translation,
             first_groups,
             first_stride,
@@ -808,12 +970,13 @@ pub fn estimate_motion(
             opts.global_group.is_none(),
             opts.passes,
             false,
+            progress,
         );
         let sig_t = wald_significant(&translation.fits, &[0, 1], opts.significance_sigma);
         if opts.model != GlobalModelKind::Translation
             && !translation.stopped_motionless
             && rich_model_may_help(
-                &data,
+                data,
                 translation.view(),
                 opts.model,
                 extra,
@@ -821,7 +984,8 @@ pub fn estimate_motion(
                 opts,
             )
         {
-            let rich = run(
+            let rich = global_fit(
+                setup,
                 opts.model,
                 translation.groups.clone(),
                 translation.stride,
@@ -829,6 +993,7 @@ pub fn estimate_motion(
                 false,
                 opts.passes.min(2),
                 true,
+                progress,
             );
             // The Wald test assumes noise-limited fits; a rich fit that went
             // astray (a model mismatch such as a static frame around a moving
@@ -837,8 +1002,8 @@ pub fn estimate_motion(
             // loss by more than its extra parameters would by chance.
             if wald_significant(&rich.fits, extra, opts.significance_sigma) {
                 let extra_dof = (extra.len() * rich.groups.len()) as f64;
-                let rich_loss = fit_loss(&data, &rich, moving_noise, opts.huber_k);
-                let trans_loss = fit_loss(&data, &translation, moving_noise, opts.huber_k);
+                let rich_loss = fit_loss(data, &rich, moving_noise, opts.huber_k);
+                let trans_loss = fit_loss(data, &translation, moving_noise, opts.huber_k);
                 if rich_loss
                     < trans_loss - extra_dof - opts.significance_sigma * (2.0 * extra_dof).sqrt()
                 {
@@ -865,7 +1030,7 @@ pub fn estimate_motion(
             let stride = fit.stride.max(rows * cols / GROSS_MISFIT_SAMPLES).max(1);
             let static_loss = sum_over_groups(fit.groups.len(), |j| {
                 group_loss(
-                    &mean_all,
+                    mean_all,
                     moving_noise,
                     &fit.means[j],
                     data.group_noise(&fit.groups[j]),
@@ -874,13 +1039,39 @@ pub fn estimate_motion(
                     stride,
                 )
             });
-            let fit_l = fit_loss_on(&data, fit, moving_noise, opts.huber_k, stride);
+            let fit_l = fit_loss_on(data, fit, moving_noise, opts.huber_k, stride);
             if fit_l > static_loss + opts.significance_sigma * (2.0 * static_loss).sqrt() {
                 chosen = None;
             }
         }
         progress.finish();
     }
+    chosen
+}
+
+/// The global stage's result, per capture.
+struct GlobalMotion {
+    /// Whether a global motion was found significant.
+    significant: bool,
+    /// Captures per group of the chosen fit (of the first groups where none
+    /// is significant).
+    group_size: usize,
+    /// Per capture, referred to capture 1 (identity at capture 1).
+    per_capture: Vec<GlobalModel>,
+    /// The motion-compensated template (the static one where no motion is
+    /// significant).
+    template: Plane,
+}
+
+/// Stage 3, the global motion per capture: the chosen fit's group warps
+/// interpolated in time to every capture.
+fn global_per_capture(setup: &Setup, chosen: Option<GlobalFit>) -> GlobalMotion {
+    let &Setup {
+        n,
+        ref mean_all,
+        first_group,
+        ..
+    } = setup;
     let global_significant = chosen.is_some();
     let (ggroup, ggroups, warps, global_template) = match chosen {
         Some(f) => (f.groups[0].size(), f.groups, f.warps, f.template),
@@ -902,11 +1093,43 @@ pub fn estimate_motion(
     let mut global: Vec<GlobalModel> = (1..=n).map(|k| global_at(k as f64)).collect();
     global[0] = GlobalModel::identity();
 
-    // ---- local stage -------------------------------------------------------
+    GlobalMotion {
+        significant: global_significant,
+        group_size: ggroup,
+        per_capture: global,
+        template: global_template,
+    }
+}
+
+/// The local stage's result.
+struct LocalMotion {
+    /// Captures per local group, and the tile size, pixels.
+    group_size: usize,
+    tile: usize,
+    /// The local groups' centres in time (captures).
+    centres: Vec<f64>,
+    /// The local field, where the local stage ran and found one.
+    field: Option<local::LocalField>,
+}
+
+/// Stage 4, the local field: tiles whose own trajectory explains their
+/// charge better than the global motion does (see `local`), on group means
+/// compensated for the global motion.
+fn local_stage(setup: &Setup, global: &GlobalMotion, progress: &dyn Progress) -> LocalMotion {
+    let &Setup {
+        opts,
+        ref data,
+        n,
+        ref mean_all,
+        static_noise,
+        moving_noise,
+        ..
+    } = setup;
+    let global_significant = global.significant;
     let (lgroup, tile) = if global_significant {
-        choose_local(&data, &global_template, moving_noise, opts)
+        choose_local(data, &global.template, moving_noise, opts)
     } else {
-        choose_local(&data, &mean_all, static_noise, opts)
+        choose_local(data, mean_all, static_noise, opts)
     };
     let lgroups = local_groups(n, lgroup, data.mode);
     let lcentres: Vec<f64> = lgroups.iter().map(Group::centre).collect();
@@ -914,7 +1137,7 @@ pub fn estimate_motion(
         progress.start("motion: local fit", 1);
         let compensated: Vec<(Plane, Plane, NoiseModel)> = lgroups
             .par_iter()
-            .map(|g| compensated_group_mean(&data, g, &global))
+            .map(|g| compensated_group_mean(data, g, &global.per_capture))
             .collect();
         let mut comp = Vec::with_capacity(lgroups.len());
         let mut vscale = Vec::with_capacity(lgroups.len());
@@ -956,15 +1179,31 @@ pub fn estimate_motion(
     } else {
         None
     };
+    LocalMotion {
+        group_size: lgroup,
+        tile,
+        centres: lcentres,
+        field: local_field,
+    }
+}
 
-    // ---- per-capture displacement -----------------------------------------
+/// Stage 5, the interpolation in time: each capture's displacement, the
+/// global warp of its time applied to the local trajectory's position
+/// (interpolated between the local groups' centres, referred to capture 1).
+fn per_capture_displacement(
+    setup: &Setup,
+    global: &[GlobalModel],
+    local: &LocalMotion,
+) -> Result<Array4<f32>> {
+    let &Setup { n, rows, cols, .. } = setup;
+    let (lcentres, local_field) = (&local.centres, &local.field);
     // (zeroed in parallel: one thread's memset of the whole field was a
     // serial step of the stage)
     let mut zeros = Vec::with_capacity(n * rows * cols * 2);
     zeros.par_extend(rayon::iter::repeat_n(0.0f32, n * rows * cols * 2));
     let mut displacement = Array4::from_shape_vec((n, rows, cols, 2), zeros)
         .map_err(|e| Error::InvalidStack(format!("internal shape error: {e}")))?;
-    let (s1, w1) = time_weights(&lcentres, 1.0);
+    let (s1, w1) = time_weights(lcentres, 1.0);
     displacement
         .outer_iter_mut()
         .into_par_iter()
@@ -972,7 +1211,7 @@ pub fn estimate_motion(
         .skip(1)
         .for_each(|(k, mut out)| {
             let g = &global[k];
-            let (s, w) = time_weights(&lcentres, (k + 1) as f64);
+            let (s, w) = time_weights(lcentres, (k + 1) as f64);
             // (a fresh standard-layout array: its captures are contiguous)
             let out = out
                 .as_slice_mut()
@@ -1018,33 +1257,34 @@ pub fn estimate_motion(
                 }
             }
         });
+    Ok(displacement)
+}
+
+/// Stage 6, the whole-pixel choice: per capture, the nearest or the second
+/// nearest pixel where the capture's own increments say which
+/// ([`whole_pixel_captures`] for local tiles,
+/// [`whole_pixel_global_captures`] for the global motion's groups).
+fn choose_whole_pixels(
+    setup: &Setup,
+    global: &GlobalMotion,
+    local: &LocalMotion,
+    displacement: &mut Array4<f32>,
+) {
+    let &Setup { opts, ref data, .. } = setup;
+    let local_field = &local.field;
     if let Some(f) = &local_field {
-        whole_pixel_captures(&data, &mut displacement, &f.picks, opts.huber_k);
+        whole_pixel_captures(data, displacement, &f.picks, opts.huber_k);
     }
-    if global_significant && ggroup > 1 {
+    if global.significant && global.group_size > 1 {
         whole_pixel_global_captures(
-            &data,
-            &mut displacement,
-            &global,
-            &global_template,
+            data,
+            displacement,
+            &global.per_capture,
+            &global.template,
             local_field.as_ref().map(|f| f.mask.as_slice()),
             opts.huber_k,
         );
     }
-    let local_mask = match &local_field {
-        Some(f) => Array2::from_shape_vec((rows, cols), f.mask.clone())
-            .map_err(|e| Error::InvalidStack(format!("internal shape error: {e}")))?,
-        None => Array2::from_elem((rows, cols), false),
-    };
-    Ok(AutoMotion {
-        displacement,
-        global,
-        local_mask,
-        global_significant,
-        global_group: ggroup,
-        local_group: lgroup,
-        tile_px: tile,
-    })
 }
 
 /// A position within this distance (pixels, per axis) of a whole pixel is
