@@ -151,3 +151,103 @@ fn calibrate_refuses_what_it_cannot_use() {
         &["--report", ".html"],
     );
 }
+
+/// `--flat` series give the response map: written beside the stack, named
+/// in its sidecar (the numbers filled in too), and used by reconstruct;
+/// `--json` reports EMVA's PRNU. A stack whose sidecar names maps keeps
+/// them (and its files) without --overwrite.
+#[test]
+fn flats_give_the_response_map() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    multicapture::io::image_file::write_png8(
+        &dir.join("flat.png"),
+        &ndarray::Array2::from_elem((32, 32), 250u8),
+    )
+    .unwrap();
+    let common = [
+        "--read-noise",
+        "12",
+        "--adc-bits",
+        "22",
+        "--adc-gain",
+        "4",
+        "--prnu",
+        "2",
+        "--fpn-seed",
+        "7",
+        "--withhold",
+        "maps,gain,read-noise",
+        "--quiet",
+    ];
+    for s in ["1", "2", "3"] {
+        let out = format!("f{s}.npy");
+        let mut args = vec![
+            "simulate",
+            "--scene",
+            "flat.png",
+            "--captures",
+            "64",
+            "--photons-per-level",
+            "120",
+            "--seed",
+            s,
+            "--out",
+            &out,
+        ];
+        args.extend(common);
+        ok(dir, &args);
+    }
+    let mut args = vec![
+        "simulate",
+        "--scene",
+        "chart:dead-leaves",
+        "--window",
+        "1,1,32,32",
+        "--seed",
+        "9",
+        "--out",
+        "s.npy",
+    ];
+    args.extend(common);
+    ok(dir, &args);
+    let r = ok(
+        dir,
+        &[
+            "calibrate",
+            "s.npy",
+            "--flat",
+            "f1.npy",
+            "--flat",
+            "f2.npy",
+            "--flat",
+            "f3.npy",
+            "--json",
+        ],
+    );
+    let j: Value = serde_json::from_str(&r.stdout).unwrap();
+    let prnu = j["maps"]["prnu_pct"].as_f64().unwrap();
+    assert!((prnu / 2.0 - 1.0).abs() < 0.15, "{prnu}");
+    let v = sidecar(dir, "s.json");
+    assert_eq!(v["pixel_maps"]["response"], "s.prnu.npy");
+    assert!(dir.join("s.prnu.npy").is_file() && !dir.join("f1.prnu.npy").exists());
+    ok(
+        dir,
+        &[
+            "reconstruct",
+            "s.npy",
+            "--motion",
+            "none",
+            "--out",
+            "r.npy",
+            "--quiet",
+        ],
+    );
+    // maps named already: kept, file untouched
+    let before = std::fs::read(dir.join("s.prnu.npy")).unwrap();
+    ok(
+        dir,
+        &["calibrate", "s.npy", "--flat", "f2.npy", "--flat", "f3.npy"],
+    );
+    assert_eq!(std::fs::read(dir.join("s.prnu.npy")).unwrap(), before);
+}

@@ -14,7 +14,9 @@
 //! - the full well `full_well_e` from pixels whose ramp flattens during the
 //!   exposure (the level they stop at);
 //!
-//! and says why where a number is `None` ([`Calibration::notes`]).
+//! and says why where a number is `None` ([`Calibration::notes`]);
+//! [`maps`] makes the per-pixel response (PRNU) and dark-offset (DSNU) maps
+//! from flat and dark series.
 //! [`Calibration::apply`] writes the numbers into a sidecar, with a
 //! [`CalibrationSummary`] of what was measured; [`report`] draws the
 //! photon-transfer plot in an HTML page.
@@ -28,6 +30,7 @@
 //! says so in its errors); gain and read noise errors follow by the delta
 //! method. Measured against Monte Carlo in the tests (`calibrate::tests`).
 
+pub mod maps;
 pub mod ptc;
 pub mod report;
 
