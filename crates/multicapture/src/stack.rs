@@ -24,7 +24,7 @@
 //! converts. Output images are photocurrent estimates in DV at the full exposure
 //! `N * tau_s` (see [`crate::estimate`]).
 
-use ndarray::{Array3, ArrayView2, ArrayView3, Axis, CowArray, Ix3};
+use ndarray::{Array3, ArrayView2, ArrayView3, Axis, CowArray, Ix3, s};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
@@ -686,26 +686,44 @@ impl<'a> CaptureStack<'a> {
     /// callers that walk the stack a row at a time. `out` must have the
     /// stack's column count.
     pub fn row_wells_e(&self, k: usize, row: usize, out: &mut [f64]) {
-        debug_assert!((1..=self.captures()).contains(&k));
         debug_assert_eq!(out.len(), self.cols());
+        self.chunk_wells_e(k, row, 0, out);
+    }
+
+    /// [`CaptureStack::row_wells_e`] for the pixels `col0..col0 +
+    /// out.len()` of row `row`.
+    pub fn chunk_wells_e(&self, k: usize, row: usize, col0: usize, out: &mut [f64]) {
+        debug_assert!((1..=self.captures()).contains(&k));
+        debug_assert!(col0 + out.len() <= self.cols());
         let e = self.electrons_per_unit();
-        let read = self.data.index_axis(Axis(0), k);
-        let read = read.index_axis(Axis(0), row);
+        let cols = col0..col0 + out.len();
+        let read = self.data.slice(s![k, row, cols.clone()]);
         if self.meta.cds_applied {
             let off = self.meta.adc_offset_e();
-            for (o, &x) in out.iter_mut().zip(read.iter()) {
-                *o = f64::from(x) * e - off;
+            let to_e = |x: f32| f64::from(x) * e - off;
+            match read.as_slice() {
+                Some(read) => out.iter_mut().zip(read).for_each(|(o, &x)| *o = to_e(x)),
+                None => out.iter_mut().zip(read.iter()).for_each(|(o, &x)| *o = to_e(x)),
             }
             if self.subtracts_dark_offset() {
-                for (c, o) in out.iter_mut().enumerate() {
+                for (c, o) in cols.zip(out.iter_mut()) {
                     *o -= self.maps.dark_offset_at(row, c);
                 }
             }
         } else {
-            let reset = self.data.index_axis(Axis(0), 0);
-            let reset = reset.index_axis(Axis(0), row);
-            for ((o, &x), &b) in out.iter_mut().zip(read.iter()).zip(reset.iter()) {
-                *o = (f64::from(x) - f64::from(b)) * e;
+            let reset = self.data.slice(s![0, row, cols]);
+            let to_e = |x: f32, b: f32| (f64::from(x) - f64::from(b)) * e;
+            match (read.as_slice(), reset.as_slice()) {
+                (Some(read), Some(reset)) => {
+                    for ((o, &x), &b) in out.iter_mut().zip(read).zip(reset) {
+                        *o = to_e(x, b);
+                    }
+                }
+                _ => {
+                    for ((o, &x), &b) in out.iter_mut().zip(read.iter()).zip(reset.iter()) {
+                        *o = to_e(x, b);
+                    }
+                }
             }
         }
     }

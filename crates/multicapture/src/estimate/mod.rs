@@ -36,6 +36,7 @@ pub mod fallback;
 pub mod liu;
 pub mod paper;
 pub mod ramp;
+mod rows;
 #[cfg(test)]
 mod tests;
 #[cfg(test)]
@@ -46,7 +47,7 @@ use ndarray::{Array2, Zip};
 
 use crate::error::{Error, Result};
 use crate::progress::Progress;
-use crate::stack::{CaptureStack, ReadMode};
+use crate::stack::CaptureStack;
 use liu::LIU_THRESHOLD_SIGMA;
 use ramp::ReadNoise;
 
@@ -130,15 +131,6 @@ pub struct Reconstruction {
     pub kept_reads: Array2<u16>,
 }
 
-/// One pixel's estimate in electrons.
-struct PixelOut {
-    mu_e: f64,
-    var_e2: f64,
-    chi2: f64,
-    dof: usize,
-    kept: usize,
-}
-
 /// Estimates every pixel of `stack` with `estimator`, in parallel over rows.
 /// Fails when the stack has more captures than the `u16` read counts hold.
 pub fn reconstruct_pixels(
@@ -159,7 +151,6 @@ pub fn reconstruct_pixels(
     let dark_e = meta.dark_current_e_per_s * meta.tau_s;
     let saturation_e = meta.saturation_e().unwrap_or(f64::INFINITY);
     let scale = n as f64 / meta.gain_e_per_dv;
-    let destructive = meta.mode == ReadMode::Destructive;
     let maps = stack.maps();
 
     let mut image = Array2::<f32>::zeros((rows, cols));
@@ -175,66 +166,34 @@ pub fn reconstruct_pixels(
         .and(dof.rows_mut())
         .and(kept.rows_mut())
         .par_for_each(|row, mut img, mut var, mut c2, mut df, mut kp| {
-            // Per-row scratch: increments, well charges, kept increments.
-            let mut d = vec![0.0f64; n];
-            let mut well = vec![0.0f64; n + 1];
-            let mut kept_d = vec![0.0f64; n];
-            for col in 0..cols {
-                stack.pixel_increments_e(row, col, &mut d, &mut well);
-                let out = match estimator {
-                    PixelEstimator::First => PixelOut {
-                        mu_e: d[0] - dark_e,
-                        var_e2: f64::NAN,
-                        chi2: 0.0,
-                        dof: 0,
-                        kept: 1,
-                    },
-                    PixelEstimator::Last => PixelOut {
-                        mu_e: d.iter().sum::<f64>() / n as f64 - dark_e,
-                        var_e2: f64::NAN,
-                        chi2: 0.0,
-                        dof: 0,
-                        kept: n,
-                    },
-                    PixelEstimator::Liu | PixelEstimator::Blue => {
-                        let used = unsaturated(&d, &well, saturation_e, destructive, &mut kept_d);
-                        let used = &kept_d[..used];
-                        let est = if estimator == PixelEstimator::Blue {
-                            ramp::blue_segments(&[(used, true)], dark_e, &noise).map(|b| PixelOut {
-                                mu_e: b.mu_e,
-                                var_e2: b.var_e2,
-                                chi2: b.chi2,
-                                dof: b.dof,
-                                kept: b.len,
-                            })
-                        } else {
-                            liu::liu_ramp(used, dark_e, &noise, LIU_THRESHOLD_SIGMA).map(|l| {
-                                PixelOut {
-                                    mu_e: l.mu_e,
-                                    var_e2: l.var_e2,
-                                    chi2: 0.0,
-                                    dof: 0,
-                                    kept: l.kept,
-                                }
-                            })
-                        };
-                        est.unwrap_or(PixelOut {
-                            mu_e: well[1] - dark_e,
-                            var_e2: f64::INFINITY,
-                            chi2: 0.0,
-                            dof: 0,
-                            kept: 0,
-                        })
+            // Per-row scratch: a chunk of increments, its estimates, and one
+            // pixel's usable increments (liu)
+            let mut chunk = rows::Chunk::new(n);
+            let mut blue = rows::BlueScratch::new();
+            let mut outs = vec![rows::PixelBlue::default(); rows::CHUNK];
+            let mut used = Vec::with_capacity(n);
+            for col0 in (0..cols).step_by(rows::CHUNK) {
+                let width = rows::CHUNK.min(cols - col0);
+                chunk.load(stack, row, col0, width, saturation_e);
+                match estimator {
+                    PixelEstimator::First => chunk_first(&chunk, dark_e, &mut outs),
+                    PixelEstimator::Last => chunk_last(&chunk, dark_e, &mut outs),
+                    PixelEstimator::Liu => chunk_liu(&chunk, dark_e, &noise, &mut used, &mut outs),
+                    PixelEstimator::Blue => {
+                        rows::blue_chunk(&chunk, dark_e, &noise, &mut blue, &mut outs)
                     }
-                };
-                // flat-fielding: exact for one pixel's ramp (crate::pixel_maps)
-                let g = maps.response_at(row, col);
-                img[col] = (out.mu_e / g * scale) as f32;
-                var[col] = (out.var_e2 / (g * g) * scale * scale) as f32;
-                c2[col] = out.chi2 as f32;
-                // kept <= n <= u16::MAX, checked above.
-                df[col] = out.dof as u16;
-                kp[col] = out.kept as u16;
+                }
+                for (j, out) in outs[..width].iter().enumerate() {
+                    let col = col0 + j;
+                    // flat-fielding: exact for one pixel's ramp (crate::pixel_maps)
+                    let g = maps.response_at(row, col);
+                    img[col] = (out.mu_e / g * scale) as f32;
+                    var[col] = (out.var_e2 / (g * g) * scale * scale) as f32;
+                    c2[col] = out.chi2 as f32;
+                    // kept <= n <= u16::MAX, checked above.
+                    df[col] = out.dof as u16;
+                    kp[col] = out.kept as u16;
+                }
             }
             progress.inc(1);
         });
@@ -254,31 +213,79 @@ pub fn reconstruct_pixels(
     })
 }
 
+/// `first`: the first increment of each pixel of `chunk`, dark removed
+/// (saturation ignored: what a camera delivers).
+fn chunk_first(chunk: &rows::Chunk, dark_e: f64, out: &mut [rows::PixelBlue]) {
+    for (j, o) in out[..chunk.width].iter_mut().enumerate() {
+        *o = rows::PixelBlue {
+            mu_e: chunk.at(0, j) - dark_e,
+            var_e2: f64::NAN,
+            chi2: 0.0,
+            dof: 0,
+            kept: 1,
+        };
+    }
+}
+
+/// `last`: the mean of every increment of each pixel of `chunk` (the whole
+/// exposure), dark removed; saturation ignored.
+fn chunk_last(chunk: &rows::Chunk, dark_e: f64, out: &mut [rows::PixelBlue]) {
+    let n = chunk.captures();
+    let w = chunk.width;
+    // -0.0: the start of a sum of floats, as `Iterator::sum` starts it
+    let mut sum = [-0.0f64; rows::CHUNK];
+    for k in 0..n {
+        for (j, s) in sum[..w].iter_mut().enumerate() {
+            *s += chunk.at(k, j);
+        }
+    }
+    for (o, s) in out[..w].iter_mut().zip(sum) {
+        *o = rows::PixelBlue {
+            mu_e: s / n as f64 - dark_e,
+            var_e2: f64::NAN,
+            chi2: 0.0,
+            dof: 0,
+            kept: n,
+        };
+    }
+}
+
+/// `liu` on the usable increments of each pixel of `chunk` (`used`:
+/// scratch), or the first read with variance `+inf` where none is usable.
+fn chunk_liu(
+    chunk: &rows::Chunk,
+    dark_e: f64,
+    noise: &ReadNoise,
+    used: &mut Vec<f64>,
+    out: &mut [rows::PixelBlue],
+) {
+    for (j, o) in out[..chunk.width].iter_mut().enumerate() {
+        used.clear();
+        used.extend(
+            (0..chunk.captures())
+                .filter(|&k| chunk.usable_at(k, j))
+                .map(|k| chunk.at(k, j)),
+        );
+        *o = match liu::liu_ramp(used, dark_e, noise, LIU_THRESHOLD_SIGMA) {
+            Some(l) => rows::PixelBlue {
+                mu_e: l.mu_e,
+                var_e2: l.var_e2,
+                chi2: 0.0,
+                dof: 0,
+                kept: l.kept,
+            },
+            None => rows::PixelBlue {
+                mu_e: chunk.well1[j] - dark_e,
+                var_e2: f64::INFINITY,
+                chi2: 0.0,
+                dof: 0,
+                kept: 0,
+            },
+        };
+    }
+}
+
 /// Relative tolerance of the saturation test: a read counts as saturated
 /// from `saturation_e * (1 - 1e-5)` on, so that a clipped read stored as f32
 /// and CDS-subtracted (rounding ~1e-7 relative) is still recognized.
 pub const SATURATION_REL_TOL: f64 = 1e-5;
-
-/// Copies the usable increments of one pixel to `out` and returns how many:
-/// non-destructive, those before the first saturated read; destructive, every
-/// unsaturated frame.
-fn unsaturated(
-    d: &[f64],
-    well: &[f64],
-    saturation_e: f64,
-    destructive: bool,
-    out: &mut [f64],
-) -> usize {
-    let mut used = 0;
-    for (k, &dk) in d.iter().enumerate() {
-        if well[k + 1] >= saturation_e * (1.0 - SATURATION_REL_TOL) {
-            if destructive {
-                continue;
-            }
-            break;
-        }
-        out[used] = dk;
-        used += 1;
-    }
-    used
-}

@@ -6,7 +6,7 @@ use super::ramp::{self, ReadNoise, SegmentStats, blue_segments_passes, segment_s
 use super::testutil::{cholesky_solve, dense_cov, increments, make_stack, mean_var, rng};
 use super::*;
 use crate::progress::NoProgress;
-use crate::stack::{AdcRounding, StackMeta, Units};
+use crate::stack::{AdcRounding, ReadMode, StackMeta, Units};
 
 const LEVELS: [f64; 6] = [0.0, 1.0, 10.0, 100.0, 1000.0, 10000.0];
 const READ_NOISE_E: f64 = 60.0;
