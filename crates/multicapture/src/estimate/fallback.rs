@@ -88,7 +88,7 @@
 //! against the first capture's noise, and the variance stays short of it;
 //! `reproduce robustness` measures where (`docs/results.md`).
 
-use ndarray::{Array2, ArrayView4};
+use ndarray::{Array2, ArrayView4, Axis};
 use rayon::prelude::*;
 
 use super::Reconstruction;
@@ -333,7 +333,7 @@ fn cross_covariance(
     cov
 }
 
-/// Per-row scratch of [`pixel_candidates`].
+/// Per-thread scratch of [`pixel_candidates`].
 struct Scratch {
     track: TrackScratch,
     own: TrackScratch,
@@ -344,6 +344,22 @@ struct Scratch {
     wo: Vec<f64>,
     ws: Vec<f64>,
     we: Vec<f64>,
+}
+
+impl Scratch {
+    fn new(captures: usize) -> Scratch {
+        Scratch {
+            track: TrackScratch::new(captures),
+            own: TrackScratch::new(captures),
+            own_kept: Vec::with_capacity(captures),
+            unused: Vec::new(),
+            factors: Vec::with_capacity(captures),
+            wt: Vec::with_capacity(captures),
+            wo: Vec::with_capacity(captures),
+            ws: Vec::with_capacity(captures),
+            we: Vec::with_capacity(captures),
+        }
+    }
 }
 
 /// Every candidate of the point seen at `(r, c)` during capture 1.
@@ -447,21 +463,44 @@ struct WindowMeans {
 }
 
 impl WindowMeans {
+    #[cfg(test)]
     fn new(map: &Array2<f64>) -> WindowMeans {
         let (rows, cols) = map.dim();
+        WindowMeans::from_fn(rows, cols, |i| map[[i / cols, i % cols]])
+    }
+
+    /// The table of the map whose entry at flat index `i = r * cols + c` is
+    /// `value(i)`. Each row's running sums are formed in parallel, then the
+    /// rows are added down the columns: the same additions in the same
+    /// order as one raster pass, so the same bits.
+    fn from_fn(rows: usize, cols: usize, value: impl Fn(usize) -> f64 + Sync) -> WindowMeans {
         let w = cols + 1;
         let mut sum = vec![0.0; (rows + 1) * w];
         let mut count = vec![0u32; (rows + 1) * w];
-        for r in 0..rows {
-            let (mut s, mut n) = (0.0, 0u32);
-            for c in 0..cols {
-                let v = map[[r, c]];
-                if v.is_finite() {
-                    s += v;
-                    n += 1;
+        sum[w..]
+            .par_chunks_mut(w)
+            .zip(count[w..].par_chunks_mut(w))
+            .enumerate()
+            .for_each(|(r, (srow, crow))| {
+                let (mut s, mut n) = (0.0, 0u32);
+                for c in 0..cols {
+                    let v = value(r * cols + c);
+                    if v.is_finite() {
+                        s += v;
+                        n += 1;
+                    }
+                    srow[c + 1] = s;
+                    crow[c + 1] = n;
                 }
-                sum[(r + 1) * w + c + 1] = sum[r * w + c + 1] + s;
-                count[(r + 1) * w + c + 1] = count[r * w + c + 1] + n;
+            });
+        for r in 1..rows {
+            let (above, below) = sum.split_at_mut((r + 1) * w);
+            for (b, &a) in below[..w].iter_mut().zip(&above[r * w..]) {
+                *b += a;
+            }
+            let (above, below) = count.split_at_mut((r + 1) * w);
+            for (b, &a) in below[..w].iter_mut().zip(&above[r * w..]) {
+                *b += a;
             }
         }
         WindowMeans {
@@ -487,22 +526,80 @@ impl WindowMeans {
 
 /// Runs `f` on every pixel, rows in parallel, into a map.
 fn per_pixel(rows: usize, cols: usize, f: impl Fn(usize, usize) -> f64 + Sync) -> Array2<f64> {
-    let v: Vec<f64> = (0..rows)
+    let mut map = Array2::<f64>::zeros((rows, cols));
+    map.axis_iter_mut(Axis(0))
         .into_par_iter()
-        .flat_map_iter(|r| (0..cols).map(|c| f(r, c)).collect::<Vec<_>>())
-        .collect();
-    Array2::from_shape_vec((rows, cols), v).expect("rows x cols")
+        .enumerate()
+        .for_each(|(r, mut row)| {
+            for (c, v) in row.iter_mut().enumerate() {
+                *v = f(r, c);
+            }
+        });
+    map
 }
 
-/// A candidate's maps for steps 2 and 3: value, model variance (mean
-/// squared error), and covariance with the first capture.
+/// The combination's maps for steps 2 and 3 (flat index `r * cols + c`):
+/// value, model variance (mean squared error), covariance with the first
+/// capture, and the square of its lever in time ([`Est`]), where the bias
+/// that the model does not see is put (step 3).
 struct CandidateMaps {
-    mu: Array2<f64>,
-    var: Array2<f64>,
-    cov_first: Array2<f64>,
-    /// The square of the candidate's lever in time ([`Est`]), where the
-    /// bias that the model does not see is put (step 3).
-    lever2: Array2<f64>,
+    mu: Vec<f64>,
+    var: Vec<f64>,
+    cov_first: Vec<f64>,
+    lever2: Vec<f64>,
+}
+
+/// One candidate's values at a pixel (flat index) for steps 2 and 3: the
+/// combination's maps, or a per-pixel candidate read from the pixels'
+/// candidates (a GLS mean including the first capture: its covariance with
+/// it is its variance), NaN where it is unusable.
+#[derive(Clone, Copy)]
+enum Candidate<'a> {
+    Combined(&'a CandidateMaps),
+    Own(&'a [PixelCandidates], fn(&PixelCandidates) -> Est),
+}
+
+impl Candidate<'_> {
+    fn mu(&self, i: usize) -> f64 {
+        match self {
+            Candidate::Combined(m) => m.mu[i],
+            Candidate::Own(px, pick) => {
+                let e = pick(&px[i]);
+                if e.usable() { e.mu } else { f64::NAN }
+            }
+        }
+    }
+
+    fn var(&self, i: usize) -> f64 {
+        match self {
+            Candidate::Combined(m) => m.var[i],
+            Candidate::Own(px, pick) => {
+                let e = pick(&px[i]);
+                if e.usable() { e.var } else { f64::NAN }
+            }
+        }
+    }
+
+    fn cov_first(&self, i: usize) -> f64 {
+        match self {
+            Candidate::Combined(m) => m.cov_first[i],
+            Candidate::Own(..) => self.var(i),
+        }
+    }
+
+    fn lever2(&self, i: usize) -> f64 {
+        match self {
+            Candidate::Combined(m) => m.lever2[i],
+            Candidate::Own(px, pick) => pick(&px[i]).lever.powi(2),
+        }
+    }
+
+    /// `(X - d_1)^2 - Var d_1 + 2 Cov(X, d_1)`: unbiased for the mean
+    /// squared error of `X` (NaN where either is missing).
+    fn cross_validated(&self, first: &Candidate, i: usize) -> f64 {
+        let e = self.mu(i) - first.mu(i);
+        e * e - first.var(i) + 2.0 * self.cov_first(i)
+    }
 }
 
 /// A partner of the track in step 1: its estimate and covariance with the
@@ -517,7 +614,7 @@ fn combine_track_and_own(
     rows: usize,
     cols: usize,
     h: usize,
-) -> (CandidateMaps, Array2<(f64, u8)>) {
+) -> (CandidateMaps, Vec<(f64, u8)>) {
     let at = |r: usize, c: usize| &px[r * cols + c];
     // the sampling error of the track, from the bilinear interpolation of
     // its own image
@@ -549,8 +646,8 @@ fn combine_track_and_own(
     let excess: Vec<WindowMeans> = partners
         .iter()
         .map(|partner| {
-            WindowMeans::new(&per_pixel(rows, cols, |r, c| {
-                let p = at(r, c);
+            WindowMeans::from_fn(rows, cols, |i| {
+                let p = &px[i];
                 let (o, cov) = partner(p);
                 let v = p.track.var + o.var - 2.0 * cov;
                 if p.track.usable() && o.usable() && v.is_finite() {
@@ -559,28 +656,24 @@ fn combine_track_and_own(
                 } else {
                     f64::NAN
                 }
-            }))
+            })
         })
         .collect();
-    let mut weight = Array2::<(f64, u8)>::from_elem((rows, cols), (0.0, 0));
-    let mut maps = CandidateMaps {
-        mu: Array2::zeros((rows, cols)),
-        var: Array2::zeros((rows, cols)),
-        cov_first: Array2::zeros((rows, cols)),
-        lever2: Array2::zeros((rows, cols)),
-    };
-    for r in 0..rows {
-        for c in 0..cols {
-            let p = at(r, c);
+    // per pixel: (estimate, mse, covariance with d_1, track weight,
+    // partner, lever)
+    let combined: Vec<(f64, f64, f64, f64, u8, f64)> = (0..rows * cols)
+        .into_par_iter()
+        .map(|i| {
+            let (r, c) = (i / cols, i % cols);
+            let p = &px[i];
             let t = p.track;
-            // (estimate, mse, covariance with d_1, track weight, partner, lever)
             let mut best = if t.usable() {
                 (t.mu, t.var + sampling2[[r, c]], t.var, 1.0, 0, t.lever)
             } else {
                 (p.own.mu, p.own.var, p.own.var, 0.0, 0, p.own.lever)
             };
             if t.usable() {
-                for (i, (partner, excess)) in partners.iter().zip(&excess).enumerate() {
+                for (k, (partner, excess)) in partners.iter().zip(&excess).enumerate() {
                     let (o, cov) = partner(p);
                     if !o.usable() {
                         continue;
@@ -600,19 +693,22 @@ fn combine_track_and_own(
                             mse,
                             (1.0 - lambda) * t.var + lambda * o.var,
                             1.0 - lambda,
-                            i as u8,
+                            k as u8,
                             (1.0 - lambda) * t.lever + lambda * o.lever,
                         );
                     }
                 }
             }
-            maps.mu[[r, c]] = best.0;
-            maps.var[[r, c]] = best.1;
-            maps.cov_first[[r, c]] = best.2;
-            maps.lever2[[r, c]] = best.5 * best.5;
-            weight[[r, c]] = (best.3, best.4);
-        }
-    }
+            best
+        })
+        .collect();
+    let maps = CandidateMaps {
+        mu: combined.iter().map(|b| b.0).collect(),
+        var: combined.iter().map(|b| b.1).collect(),
+        cov_first: combined.iter().map(|b| b.2).collect(),
+        lever2: combined.iter().map(|b| b.5 * b.5).collect(),
+    };
+    let weight = combined.iter().map(|b| (b.3, b.4)).collect();
     (maps, weight)
 }
 
@@ -622,95 +718,81 @@ fn own_static_covariance(p: &PixelCandidates) -> f64 {
     p.static_ramp.var
 }
 
-/// The maps of a per-pixel candidate (a GLS mean including the first
-/// capture: its covariance with it is its variance).
-fn own_candidate(
-    px: &[PixelCandidates],
-    rows: usize,
-    cols: usize,
-    pick: impl Fn(&PixelCandidates) -> Est + Sync,
-) -> CandidateMaps {
-    let mu = per_pixel(rows, cols, |r, c| {
-        let e = pick(&px[r * cols + c]);
-        if e.usable() { e.mu } else { f64::NAN }
-    });
-    let var = per_pixel(rows, cols, |r, c| {
-        let e = pick(&px[r * cols + c]);
-        if e.usable() { e.var } else { f64::NAN }
-    });
-    let lever2 = per_pixel(rows, cols, |r, c| pick(&px[r * cols + c]).lever.powi(2));
-    CandidateMaps {
-        cov_first: var.clone(),
-        lever2,
-        mu,
-        var,
-    }
+/// The best candidate found so far at one pixel at one window scale.
+#[derive(Clone, Copy)]
+struct Leader {
+    candidate: u8,
+    cv: f64,
 }
 
-/// Step 2 (see the module docs): the candidate each pixel takes.
-fn choose(cands: &[CandidateMaps], first: &CandidateMaps, fopts: &FallbackOptions) -> Array2<u8> {
-    let (rows, cols) = first.mu.dim();
-    let (d1, vd1) = (&first.mu, &first.var);
-    // cross-validated squared error of each candidate, per pixel
-    let cv: Vec<WindowMeans> = cands
-        .iter()
-        .map(|x| WindowMeans::new(&cross_validated(x, first)))
-        .collect();
-    // the noise of a difference of two candidates' errors: 2 (X - Y)(d_1 - mu)
-    let diff_noise: Vec<WindowMeans> = cands[1..]
-        .iter()
-        .map(|x| {
-            WindowMeans::new(&per_pixel(rows, cols, |r, c| {
-                let d = cands[0].mu[[r, c]] - x.mu[[r, c]];
-                4.0 * d * d * vd1[[r, c]]
-            }))
-        })
-        .collect();
+/// Step 2 (see the module docs): the candidate each pixel takes. The
+/// candidates are compared with the combination one at a time (two
+/// summed-area tables each, not all of them at once), at both window scales
+/// together; a pixel takes the large window's choice where it made one,
+/// else the small window's.
+fn choose(
+    cands: &[Candidate],
+    first: &Candidate,
+    (rows, cols): (usize, usize),
+    fopts: &FallbackOptions,
+) -> Vec<u8> {
+    let cv0 = WindowMeans::from_fn(rows, cols, |i| cands[0].cross_validated(first, i));
     let scales = [
         (fopts.select_half_window, fopts.select_sigma),
         (fopts.combine_half_window, fopts.fine_select_sigma),
     ];
-    let pick = |r: usize, c: usize| -> u8 {
-        let usable = |i: usize| cands[i].mu[[r, c]].is_finite();
-        let mut best = 0usize;
-        if d1[[r, c]].is_finite() {
-            for (h, sigma) in scales {
-                let (m0, _) = cv[0].at(r, c, h);
-                let mut best_m = m0;
-                for i in (1..cands.len()).filter(|&i| usable(i)) {
-                    let (mi, n) = cv[i].at(r, c, h);
-                    let (noise, _) = diff_noise[i - 1].at(r, c, h);
-                    let se = (noise.max(0.0) / f64::from(n.max(1))).sqrt();
-                    if m0 - mi > sigma * se && mi < best_m {
-                        best = i;
-                        best_m = mi;
-                    }
-                }
-                if best != 0 {
-                    break;
+    let mut leaders: Vec<[Leader; 2]> = (0..rows * cols)
+        .into_par_iter()
+        .map(|i| {
+            let (r, c) = (i / cols, i % cols);
+            scales.map(|(h, _)| Leader {
+                candidate: 0,
+                cv: cv0.at(r, c, h).0,
+            })
+        })
+        .collect();
+    for (k, x) in cands.iter().enumerate().skip(1) {
+        let cv = WindowMeans::from_fn(rows, cols, |i| x.cross_validated(first, i));
+        // the noise of a difference of two candidates' errors: 2 (X - Y)(d_1 - mu)
+        let diff_noise = WindowMeans::from_fn(rows, cols, |i| {
+            let d = cands[0].mu(i) - x.mu(i);
+            4.0 * d * d * first.var(i)
+        });
+        leaders.par_iter_mut().enumerate().for_each(|(i, lead)| {
+            if !first.mu(i).is_finite() || !x.mu(i).is_finite() {
+                return;
+            }
+            let (r, c) = (i / cols, i % cols);
+            for ((h, sigma), lead) in scales.into_iter().zip(lead.iter_mut()) {
+                let (m0, _) = cv0.at(r, c, h);
+                let (mi, n) = cv.at(r, c, h);
+                let (noise, _) = diff_noise.at(r, c, h);
+                let se = (noise.max(0.0) / f64::from(n.max(1))).sqrt();
+                if m0 - mi > sigma * se && mi < lead.cv {
+                    *lead = Leader {
+                        candidate: k as u8,
+                        cv: mi,
+                    };
                 }
             }
-        }
-        if !usable(best) {
-            best = (0..cands.len()).find(|&i| usable(i)).unwrap_or(0);
-        }
-        best as u8
-    };
-    let v: Vec<u8> = (0..rows)
+        });
+    }
+    leaders
         .into_par_iter()
-        .flat_map_iter(|r| (0..cols).map(|c| pick(r, c)).collect::<Vec<_>>())
-        .collect();
-    Array2::from_shape_vec((rows, cols), v).expect("rows x cols")
-}
-
-/// `(X - d_1)^2 - Var d_1 + 2 Cov(X, d_1)` per pixel: unbiased for the mean
-/// squared error of `X` (NaN where either is missing).
-fn cross_validated(x: &CandidateMaps, first: &CandidateMaps) -> Array2<f64> {
-    let (rows, cols) = first.mu.dim();
-    per_pixel(rows, cols, |r, c| {
-        let e = x.mu[[r, c]] - first.mu[[r, c]];
-        e * e - first.var[[r, c]] + 2.0 * x.cov_first[[r, c]]
-    })
+        .enumerate()
+        .map(|(i, lead)| {
+            let usable = |k: usize| cands[k].mu(i).is_finite();
+            let mut best = lead
+                .iter()
+                .map(|l| usize::from(l.candidate))
+                .find(|&k| k != 0)
+                .unwrap_or(0);
+            if !usable(best) {
+                best = (0..cands.len()).find(|&k| usable(k)).unwrap_or(0);
+            }
+            best as u8
+        })
+        .collect()
 }
 
 /// Step 3 (see the module docs): each pixel's variance, its chosen
@@ -723,56 +805,65 @@ fn cross_validated(x: &CandidateMaps, first: &CandidateMaps) -> Array2<f64> {
 /// is read once more over all the unflagged pixels that chose the candidate
 /// and, where significant, added to them. Each excess is shared out in
 /// proportion to the pixel's squared lever in time (a drift's bias grows
-/// with how far the estimate reaches from capture 1).
+/// with how far the estimate reaches from capture 1). The candidates' tables
+/// are made one candidate at a time.
 fn honest_variance(
-    cands: &[CandidateMaps],
-    first: &CandidateMaps,
-    choice: &Array2<u8>,
+    cands: &[Candidate],
+    first: &Candidate,
+    choice: &[u8],
+    (rows, cols): (usize, usize),
     fopts: &FallbackOptions,
-) -> Array2<f64> {
-    let (rows, cols) = first.mu.dim();
-    let excess: Vec<Array2<f64>> = cands
-        .iter()
-        .map(|x| cross_validated(x, first) - &x.var)
-        .collect();
-    let windows: Vec<WindowMeans> = excess.iter().map(WindowMeans::new).collect();
-    let levers: Vec<WindowMeans> = cands.iter().map(|x| WindowMeans::new(&x.lever2)).collect();
-    let vd1 = WindowMeans::new(&first.var);
+) -> Vec<f64> {
+    let vd1 = WindowMeans::from_fn(rows, cols, |i| first.var(i));
     let h = fopts.select_half_window;
-    let share = |excess: f64, mean_lever2: f64, lever2: f64| {
-        if mean_lever2 > 0.0 {
-            excess * lever2 / mean_lever2
-        } else {
-            excess
-        }
-    };
     // the flagged windows' excess per pixel, NaN where neither flags it
-    let flagged = per_pixel(rows, cols, |r, c| {
-        let i = usize::from(choice[[r, c]]);
-        if !first.mu[[r, c]].is_finite() {
-            return 0.0;
-        }
-        for (scale, sigma) in [(h, fopts.bias_sigma), (4 * h, fopts.wide_bias_sigma)] {
-            let (e, n) = windows[i].at(r, c, scale);
-            let se = (2.0 / f64::from(n.max(1))).sqrt() * vd1.at(r, c, scale).0;
-            if e > sigma * se {
-                return share(e, levers[i].at(r, c, scale).0, cands[i].lever2[[r, c]]);
+    let mut flagged = vec![f64::NAN; rows * cols];
+    for (k, x) in cands.iter().enumerate() {
+        let windows = WindowMeans::from_fn(rows, cols, |i| x.cross_validated(first, i) - x.var(i));
+        let levers = WindowMeans::from_fn(rows, cols, |i| x.lever2(i));
+        flagged.par_iter_mut().enumerate().for_each(|(i, f)| {
+            if usize::from(choice[i]) != k {
+                return;
             }
-        }
-        f64::NAN
-    });
-    let residual = residual_excess(&excess, cands, first, choice, &flagged, fopts);
-    per_pixel(rows, cols, |r, c| {
-        let i = usize::from(choice[[r, c]]);
-        let v = cands[i].var[[r, c]];
-        let f = flagged[[r, c]];
-        if f.is_finite() {
-            v + f
-        } else {
-            let (e, mean_lever2) = residual[i];
-            v + share(e, mean_lever2, cands[i].lever2[[r, c]])
-        }
-    })
+            if !first.mu(i).is_finite() {
+                *f = 0.0;
+                return;
+            }
+            let (r, c) = (i / cols, i % cols);
+            for (scale, sigma) in [(h, fopts.bias_sigma), (4 * h, fopts.wide_bias_sigma)] {
+                let (e, n) = windows.at(r, c, scale);
+                let se = (2.0 / f64::from(n.max(1))).sqrt() * vd1.at(r, c, scale).0;
+                if e > sigma * se {
+                    *f = share(e, levers.at(r, c, scale).0, x.lever2(i));
+                    return;
+                }
+            }
+        });
+    }
+    let residual = residual_excess(cands, first, choice, &flagged, fopts);
+    (0..rows * cols)
+        .into_par_iter()
+        .map(|i| {
+            let k = usize::from(choice[i]);
+            let v = cands[k].var(i);
+            let f = flagged[i];
+            if f.is_finite() {
+                v + f
+            } else {
+                let (e, mean_lever2) = residual[k];
+                v + share(e, mean_lever2, cands[k].lever2(i))
+            }
+        })
+        .collect()
+}
+
+/// A pooled excess shared out to a pixel by its squared lever.
+fn share(excess: f64, mean_lever2: f64, lever2: f64) -> f64 {
+    if mean_lever2 > 0.0 {
+        excess * lever2 / mean_lever2
+    } else {
+        excess
+    }
 }
 
 /// Per candidate, `(excess, mean squared lever)` over the pixels that chose
@@ -780,25 +871,25 @@ fn honest_variance(
 /// excess where it is significant at [`FallbackOptions::wide_bias_sigma`],
 /// else 0.
 fn residual_excess(
-    excess: &[Array2<f64>],
-    cands: &[CandidateMaps],
-    first: &CandidateMaps,
-    choice: &Array2<u8>,
-    flagged: &Array2<f64>,
+    cands: &[Candidate],
+    first: &Candidate,
+    choice: &[u8],
+    flagged: &[f64],
     fopts: &FallbackOptions,
 ) -> Vec<(f64, f64)> {
     (0..cands.len())
-        .map(|i| {
+        .into_par_iter()
+        .map(|k| {
+            let x = &cands[k];
             let (mut s, mut l, mut vd1, mut n) = (0.0, 0.0, 0.0, 0usize);
-            for (((e, &k), &l2), (&f, &v1)) in excess[i]
-                .iter()
-                .zip(choice.iter())
-                .zip(cands[i].lever2.iter())
-                .zip(flagged.iter().zip(first.var.iter()))
-            {
-                if usize::from(k) == i && e.is_finite() && f.is_nan() && v1.is_finite() {
+            for (i, (&chosen, &f)) in choice.iter().zip(flagged).enumerate() {
+                if usize::from(chosen) != k || !f.is_nan() {
+                    continue;
+                }
+                let (e, v1) = (x.cross_validated(first, i) - x.var(i), first.var(i));
+                if e.is_finite() && v1.is_finite() {
                     s += e;
-                    l += l2;
+                    l += x.lever2(i);
                     vd1 += v1;
                     n += 1;
                 }
@@ -890,47 +981,33 @@ pub fn reconstruct_with_fallback(
     }
     let inputs = TrackInputs::new(stack);
     progress.start("tracks and per-pixel candidates", rows as u64);
-    let px: Vec<PixelCandidates> = (0..rows)
-        .into_par_iter()
-        .flat_map_iter(|r| {
-            let mut sc = Scratch {
-                track: TrackScratch::new(n),
-                own: TrackScratch::new(n),
-                own_kept: Vec::with_capacity(n),
-                unused: Vec::new(),
-                factors: Vec::with_capacity(n),
-                wt: Vec::with_capacity(n),
-                wo: Vec::with_capacity(n),
-                ws: Vec::with_capacity(n),
-                we: Vec::with_capacity(n),
-            };
-            let row: Vec<PixelCandidates> = (0..cols)
-                .map(|c| pixel_candidates(&inputs, displacement, opts, (r, c), cols, &mut sc))
-                .collect();
+    let mut px = vec![PixelCandidates::default(); rows * cols];
+    px.par_chunks_mut(cols.max(1)).enumerate().for_each_init(
+        || Scratch::new(n),
+        |sc, (r, row)| {
+            for (c, p) in row.iter_mut().enumerate() {
+                *p = pixel_candidates(&inputs, displacement, opts, (r, c), cols, sc);
+            }
             progress.inc(1);
-            row
-        })
-        .collect();
+        },
+    );
     progress.finish();
-    let mut px = px;
     if let Some(local) = local {
         own_ramp_where_local_track_fails(stack, displacement, local, opts, &mut px)?;
     }
     let (combined, weight) = combine_track_and_own(&px, rows, cols, fopts.combine_half_window);
-    let first = own_candidate(&px, rows, cols, |p| p.first);
+    let own = |pick: fn(&PixelCandidates) -> Est| Candidate::Own(&px, pick);
+    let first = own(|p| p.first);
     let cands = [
-        combined,
-        own_candidate(&px, rows, cols, |p| p.own),
-        own_candidate(&px, rows, cols, |p| p.static_ramp),
-        own_candidate(&px, rows, cols, |p| p.first),
-        own_candidate(&px, rows, cols, |p| p.early[0]),
-        own_candidate(&px, rows, cols, |p| p.early[1]),
+        Candidate::Combined(&combined),
+        own(|p| p.own),
+        own(|p| p.static_ramp),
+        own(|p| p.first),
+        own(|p| p.early[0]),
+        own(|p| p.early[1]),
     ];
-    let choice = choose(&cands, &first, fopts);
-    let var = honest_variance(&cands, &first, &choice, fopts);
-    let mu = Array2::from_shape_fn((rows, cols), |(r, c)| {
-        cands[usize::from(choice[[r, c]])].mu[[r, c]]
-    });
+    let choice = choose(&cands, &first, (rows, cols), fopts);
+    let var = honest_variance(&cands, &first, &choice, (rows, cols), fopts);
     let s = inputs.out_scale;
     let mut rec = Reconstruction {
         image_dv: Array2::zeros((rows, cols)),
@@ -942,9 +1019,10 @@ pub fn reconstruct_with_fallback(
     let mut track_weight = Array2::<f32>::zeros((rows, cols));
     for r in 0..rows {
         for c in 0..cols {
-            let p = &px[r * cols + c];
-            let k = choice[[r, c]];
-            let (w, partner) = weight[[r, c]];
+            let i = r * cols + c;
+            let p = &px[i];
+            let k = choice[i];
+            let (w, partner) = weight[i];
             let e = match k {
                 0 if w >= 0.5 => p.track,
                 0 if partner == 1 => p.static_ramp,
@@ -954,7 +1032,7 @@ pub fn reconstruct_with_fallback(
                 4 => p.early[0],
                 _ => p.early[1],
             };
-            let (m, v) = (mu[[r, c]], var[[r, c]]);
+            let (m, v) = (cands[usize::from(k)].mu(i), var[i]);
             rec.image_dv[[r, c]] = if m.is_finite() { (m * s) as f32 } else { 0.0 };
             rec.variance_dv2.as_mut().expect("set")[[r, c]] = if m.is_finite() {
                 (v * s * s) as f32
@@ -970,7 +1048,7 @@ pub fn reconstruct_with_fallback(
     Ok((
         rec,
         Choice {
-            candidate: choice,
+            candidate: Array2::from_shape_vec((rows, cols), choice).expect("rows x cols"),
             track_weight,
         },
     ))
