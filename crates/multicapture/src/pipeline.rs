@@ -189,14 +189,20 @@ pub struct ReconstructOutput {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StageTime {
     /// `"motion"` (the motion stage), `"estimate"` (the estimator, with its
-    /// fallbacks) or, for the paper's estimator, `"motion + estimate"`.
+    /// fallbacks) or, for the paper's estimator, `"motion + estimate"`. A
+    /// name with a slash is a part of the stage before it, listed after it
+    /// (`"motion/global"`: the global fit of the motion stage).
     pub stage: &'static str,
     /// Seconds.
     pub seconds: f64,
 }
 
 /// Runs `f`, appending its wall-clock time to `timings` as `stage`.
-fn timed<T>(timings: &mut Vec<StageTime>, stage: &'static str, f: impl FnOnce() -> T) -> T {
+pub(crate) fn timed<T>(
+    timings: &mut Vec<StageTime>,
+    stage: &'static str,
+    f: impl FnOnce() -> T,
+) -> T {
     let start = std::time::Instant::now();
     let out = f();
     timings.push(StageTime {
@@ -284,6 +290,7 @@ fn reconstruct_unchecked(
             // with estimated motion, where it chose local trajectories
             let mut local_mask = None;
             let mut choice = None;
+            let mut motion_parts = Vec::new();
             let (displacement, paper_field) = timed(&mut timings, "motion", || -> Result<_> {
                 Ok(match motion {
                     MotionMethod::Paper => {
@@ -305,6 +312,7 @@ fn reconstruct_unchecked(
                             progress,
                         )?;
                         local_mask = Some(auto.local_mask);
+                        motion_parts = auto.timings;
                         (auto.displacement, None)
                     }
                     MotionMethod::None => unreachable!("handled above"),
@@ -335,6 +343,13 @@ fn reconstruct_unchecked(
                     reconstruct_tracked(stack, displacement.view(), &tracked, progress)
                 }
             })?;
+            // the parts after their stages, in order
+            let estimate_parts = choice
+                .as_ref()
+                .map_or(Vec::new(), |c: &Choice| c.timings.clone());
+            let estimate_at = timings.len() - 1;
+            timings.splice(estimate_at..estimate_at, motion_parts);
+            timings.extend(estimate_parts);
             Ok(ReconstructOutput {
                 reconstruction,
                 displacement: Some(displacement),

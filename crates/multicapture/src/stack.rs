@@ -703,7 +703,10 @@ impl<'a> CaptureStack<'a> {
             let to_e = |x: f32| f64::from(x) * e - off;
             match read.as_slice() {
                 Some(read) => out.iter_mut().zip(read).for_each(|(o, &x)| *o = to_e(x)),
-                None => out.iter_mut().zip(read.iter()).for_each(|(o, &x)| *o = to_e(x)),
+                None => out
+                    .iter_mut()
+                    .zip(read.iter())
+                    .for_each(|(o, &x)| *o = to_e(x)),
             }
             if self.subtracts_dark_offset() {
                 for (c, o) in cols.zip(out.iter_mut()) {

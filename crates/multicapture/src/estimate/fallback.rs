@@ -93,11 +93,11 @@ use rayon::prelude::*;
 
 use super::Reconstruction;
 use super::tracked::{
-    ChainStats, Sample, TrackInputs, TrackNoise, TrackScratch, TrackedOptions, estimate_track,
-    gls_weights, own_ramp_where_track_fails, shot_var_e2,
+    ChainStats, Sample, TrackInputs, TrackNoise, TrackScratch, TrackedOptions, estimate_track_from,
+    own_ramp_where_track_fails, pilot_sweep, shot_var_e2, weights_from_factors,
 };
 use crate::error::{Error, Result};
-use crate::pipeline::TRACK_FIT_SIGMA;
+use crate::pipeline::{StageTime, TRACK_FIT_SIGMA, timed};
 use crate::progress::Progress;
 use crate::stack::CaptureStack;
 
@@ -161,6 +161,9 @@ pub struct Choice {
     /// Weight of the track in the result (0 where a per-pixel candidate was
     /// taken; `1 - lambda` in the combination).
     pub track_weight: Array2<f32>,
+    /// Wall-clock time of each step, in order (`"estimate/candidates"`,
+    /// `"estimate/combine"`, `"estimate/choose"`, `"estimate/variance"`).
+    pub timings: Vec<StageTime>,
 }
 
 /// The GLS-weighted moments of a track's sample offsets `e_k` (nearest
@@ -384,10 +387,21 @@ fn pixel_candidates(
     };
     let t = inputs.track(r, c, along, opts, &mut sc.track);
     // every own sample (the static ramp), then the own ramp to its first
-    // jump and the early ramps from the same samples
+    // jump (from the same pilot) and the early ramps from the same samples
     let s = inputs.track(r, c, |_| (0.0, 0.0), &plain, &mut sc.own);
     let own = &sc.own.samples;
-    let o = estimate_track(own, &noise, opts, &mut sc.own_kept);
+    let o = estimate_track_from(
+        own,
+        sc.own.pilot,
+        &noise,
+        opts,
+        &mut sc.own_kept,
+        Some(&mut sc.factors),
+    );
+    // the estimates' weights, from their final sweeps' factors
+    weights_from_factors(&sc.factors, o.info, &mut sc.wo);
+    weights_from_factors(&sc.track.factors, t.info, &mut sc.wt);
+    weights_from_factors(&sc.own.factors, s.info, &mut sc.ws);
     let o_samples: &[Sample] = if opts.jump_sigma.is_some() {
         &sc.own_kept
     } else {
@@ -413,15 +427,22 @@ fn pixel_candidates(
     let early = EARLY_CAPTURES.map(|k| {
         let m = own.iter().take_while(|s| s.capture <= k).count();
         if first_is_d1 && m == k {
-            let st = estimate_track(&own[..m], &noise, &plain, &mut sc.unused);
-            gls_weights(&own[..m], st.shot_e2, &noise, &mut sc.factors, &mut sc.we);
-            Est::of(&st).with_lever(&own[..m], &sc.we)
+            let early = &own[..m];
+            let pilot = pilot_sweep(early, &noise);
+            let st = estimate_track_from(
+                early,
+                pilot,
+                &noise,
+                &plain,
+                &mut sc.unused,
+                Some(&mut sc.factors),
+            );
+            weights_from_factors(&sc.factors, st.info, &mut sc.we);
+            Est::of(&st).with_lever(early, &sc.we)
         } else {
             Est::of(&ChainStats::default())
         }
     });
-    gls_weights(t_samples, t.shot_e2, &noise, &mut sc.factors, &mut sc.wt);
-    gls_weights(o_samples, o.shot_e2, &noise, &mut sc.factors, &mut sc.wo);
     let cov_track_own = cross_covariance(
         t_samples,
         &sc.wt,
@@ -431,7 +452,6 @@ fn pixel_candidates(
         shot_var_e2(o.mean(), &noise),
         &noise,
     );
-    gls_weights(own, s.shot_e2, &noise, &mut sc.factors, &mut sc.ws);
     let cov_track_static = cross_covariance(
         t_samples,
         &sc.wt,
@@ -980,22 +1000,28 @@ pub fn reconstruct_with_fallback(
         ));
     }
     let inputs = TrackInputs::new(stack);
-    progress.start("tracks and per-pixel candidates", rows as u64);
-    let mut px = vec![PixelCandidates::default(); rows * cols];
-    px.par_chunks_mut(cols.max(1)).enumerate().for_each_init(
-        || Scratch::new(n),
-        |sc, (r, row)| {
-            for (c, p) in row.iter_mut().enumerate() {
-                *p = pixel_candidates(&inputs, displacement, opts, (r, c), cols, sc);
-            }
-            progress.inc(1);
-        },
-    );
-    progress.finish();
-    if let Some(local) = local {
-        own_ramp_where_local_track_fails(stack, displacement, local, opts, &mut px)?;
-    }
-    let (combined, weight) = combine_track_and_own(&px, rows, cols, fopts.combine_half_window);
+    let mut timings = Vec::new();
+    let px = timed(&mut timings, "estimate/candidates", || -> Result<_> {
+        progress.start("tracks and per-pixel candidates", rows as u64);
+        let mut px = vec![PixelCandidates::default(); rows * cols];
+        px.par_chunks_mut(cols.max(1)).enumerate().for_each_init(
+            || Scratch::new(n),
+            |sc, (r, row)| {
+                for (c, p) in row.iter_mut().enumerate() {
+                    *p = pixel_candidates(&inputs, displacement, opts, (r, c), cols, sc);
+                }
+                progress.inc(1);
+            },
+        );
+        progress.finish();
+        if let Some(local) = local {
+            own_ramp_where_local_track_fails(stack, displacement, local, opts, &mut px)?;
+        }
+        Ok(px)
+    })?;
+    let (combined, weight) = timed(&mut timings, "estimate/combine", || {
+        combine_track_and_own(&px, rows, cols, fopts.combine_half_window)
+    });
     let own = |pick: fn(&PixelCandidates) -> Est| Candidate::Own(&px, pick);
     let first = own(|p| p.first);
     let cands = [
@@ -1006,8 +1032,12 @@ pub fn reconstruct_with_fallback(
         own(|p| p.early[0]),
         own(|p| p.early[1]),
     ];
-    let choice = choose(&cands, &first, (rows, cols), fopts);
-    let var = honest_variance(&cands, &first, &choice, (rows, cols), fopts);
+    let choice = timed(&mut timings, "estimate/choose", || {
+        choose(&cands, &first, (rows, cols), fopts)
+    });
+    let var = timed(&mut timings, "estimate/variance", || {
+        honest_variance(&cands, &first, &choice, (rows, cols), fopts)
+    });
     let s = inputs.out_scale;
     let mut rec = Reconstruction {
         image_dv: Array2::zeros((rows, cols)),
@@ -1050,6 +1080,7 @@ pub fn reconstruct_with_fallback(
         Choice {
             candidate: Array2::from_shape_vec((rows, cols), choice).expect("rows x cols"),
             track_weight,
+            timings,
         },
     ))
 }

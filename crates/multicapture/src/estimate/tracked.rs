@@ -368,11 +368,45 @@ pub(crate) fn sweep(samples: &[Sample], shot_e2: f64, noise: &TrackNoise) -> Cha
     }
 }
 
+/// [`sweep`], keeping each step's LDL^T factors `[d, u, l]` (pivot,
+/// forward-solved one, multiplier) in `factors` for [`weights_from_factors`].
+pub(crate) fn sweep_factored(
+    samples: &[Sample],
+    shot_e2: f64,
+    noise: &TrackNoise,
+    factors: &mut Vec<[f64; 3]>,
+) -> ChainStats {
+    factors.clear();
+    let mut chain = Chain::default();
+    for s in samples {
+        let (d, y, u, l) = chain.factors(s, shot_e2, noise);
+        factors.push([d, u, l]);
+        chain.push(s, (d, y, u));
+    }
+    ChainStats {
+        shot_e2,
+        ..chain.st
+    }
+}
+
 /// The weights of a chain's GLS mean, `w = C^-1 1 / (1' C^-1 1)`, one per
-/// sample into `w`, for the covariance [`sweep`] uses at `shot_e2` (so
-/// `sum_k w_k s_k` is its mean and `sum_k w_k = 1`): the LDL^T factors
-/// forward, as the sweep forms them, then the back substitution `L^T x =
-/// D^-1 u`. `factors` is scratch.
+/// sample into `w`, from the factors [`sweep_factored`] kept and the
+/// information `info` it found: the back substitution `L^T x = D^-1 u`.
+pub(crate) fn weights_from_factors(factors: &[[f64; 3]], info: f64, w: &mut Vec<f64>) {
+    w.clear();
+    w.resize(factors.len(), 0.0);
+    let mut next: Option<(f64, f64)> = None; // (x_{k+1}, l_{k+1})
+    for (k, &[d, u, l]) in factors.iter().enumerate().rev() {
+        let x = u / d - next.map_or(0.0, |(x1, l1)| l1 * x1);
+        w[k] = x / info;
+        next = Some((x, l));
+    }
+}
+
+/// The weights of a chain's GLS mean for the covariance [`sweep`] uses at
+/// `shot_e2` (so `sum_k w_k s_k` is its mean and `sum_k w_k = 1`), one per
+/// sample into `w`. `factors` is scratch.
+#[cfg(test)]
 pub(crate) fn gls_weights(
     samples: &[Sample],
     shot_e2: f64,
@@ -380,23 +414,8 @@ pub(crate) fn gls_weights(
     factors: &mut Vec<[f64; 3]>,
     w: &mut Vec<f64>,
 ) {
-    factors.clear();
-    w.clear();
-    let mut chain = Chain::default();
-    let mut info = 0.0;
-    for s in samples {
-        let (d, y, u, l) = chain.factors(s, shot_e2, noise);
-        factors.push([d, u, l]);
-        info += u * u / d;
-        chain.push(s, (d, y, u));
-    }
-    w.resize(samples.len(), 0.0);
-    let mut next: Option<(f64, f64)> = None; // (x_{k+1}, l_{k+1})
-    for (k, &[d, u, l]) in factors.iter().enumerate().rev() {
-        let x = u / d - next.map_or(0.0, |(x1, l1)| l1 * x1);
-        w[k] = x / info;
-        next = Some((x, l));
-    }
+    let st = sweep_factored(samples, shot_e2, noise, factors);
+    weights_from_factors(factors, st.info, w);
 }
 
 /// How many failures in a row, against one estimate from `k` samples, make
@@ -489,11 +508,36 @@ pub(crate) fn estimate_track(
     opts: &TrackedOptions,
     kept: &mut Vec<Sample>,
 ) -> ChainStats {
+    let pilot = pilot_sweep(samples, noise);
+    estimate_track_from(samples, pilot, noise, opts, kept, None)
+}
+
+/// The pilot sweep of [`estimate_track`]: data-independent weights (shot
+/// variance = the dark term alone).
+pub(crate) fn pilot_sweep(samples: &[Sample], noise: &TrackNoise) -> ChainStats {
+    sweep(samples, shot_var_e2(0.0, noise), noise)
+}
+
+/// [`estimate_track`] from its pilot sweep ([`pilot_sweep`] of `samples`,
+/// which a caller may share between tests of the same samples), keeping
+/// the final sweep's factors in `factors` when given ([`sweep_factored`]:
+/// the estimate's weights without another sweep).
+#[inline(always)]
+pub(crate) fn estimate_track_from(
+    samples: &[Sample],
+    pilot: ChainStats,
+    noise: &TrackNoise,
+    opts: &TrackedOptions,
+    kept: &mut Vec<Sample>,
+    mut factors: Option<&mut Vec<[f64; 3]>>,
+) -> ChainStats {
+    if let Some(f) = factors.as_deref_mut() {
+        f.clear();
+    }
     if samples.is_empty() {
         return ChainStats::default();
     }
     let shot = |mu: f64| shot_var_e2(mu, noise);
-    let pilot = sweep(samples, shot(0.0), noise);
     let (used, mut st): (&[Sample], ChainStats) = match opts.jump_sigma {
         Some(sigma) => {
             admit_samples(
@@ -516,8 +560,13 @@ pub(crate) fn estimate_track(
         }
         None => (samples, pilot),
     };
-    for _ in 1..BLUE_PASSES {
-        st = sweep(used, shot(st.mean()), noise);
+    const { assert!(BLUE_PASSES >= 2, "the final sweep is a re-weighted one") };
+    for pass in 1..BLUE_PASSES {
+        let shot = shot(st.mean());
+        st = match factors.as_deref_mut() {
+            Some(f) if pass + 1 == BLUE_PASSES => sweep_factored(used, shot, noise, f),
+            _ => sweep(used, shot, noise),
+        };
     }
     st
 }
@@ -691,6 +740,10 @@ pub(crate) struct TrackInputs<'a> {
 pub(crate) struct TrackScratch {
     pub(crate) samples: Vec<Sample>,
     pub(crate) kept: Vec<Sample>,
+    /// The pilot sweep of `samples` ([`pilot_sweep`]).
+    pub(crate) pilot: ChainStats,
+    /// The final sweep's factors ([`sweep_factored`]) of the samples used.
+    pub(crate) factors: Vec<[f64; 3]>,
 }
 
 impl TrackScratch {
@@ -698,6 +751,8 @@ impl TrackScratch {
         TrackScratch {
             samples: Vec::with_capacity(captures),
             kept: Vec::with_capacity(captures),
+            pilot: ChainStats::default(),
+            factors: Vec::with_capacity(captures),
         }
     }
 }
@@ -752,7 +807,15 @@ impl<'a> TrackInputs<'a> {
                 scratch.samples.push(s);
             }
         }
-        estimate_track(&scratch.samples, &self.noise, opts, &mut scratch.kept)
+        scratch.pilot = pilot_sweep(&scratch.samples, &self.noise);
+        estimate_track_from(
+            &scratch.samples,
+            scratch.pilot,
+            &self.noise,
+            opts,
+            &mut scratch.kept,
+            Some(&mut scratch.factors),
+        )
     }
 
     /// A track's entries in the output's units.

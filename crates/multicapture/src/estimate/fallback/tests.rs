@@ -2,7 +2,7 @@ use ndarray::{Array2, Array4};
 
 use super::*;
 use crate::estimate::testutil::{cholesky_solve, rng};
-use crate::estimate::tracked::{TrackNoise, sweep};
+use crate::estimate::tracked::{TrackNoise, gls_weights, sweep};
 use crate::estimate::{PixelEstimator, reconstruct_pixels};
 use crate::metrics;
 use crate::progress::NoProgress;

@@ -106,6 +106,7 @@ pub use global::{GlobalModel, GlobalModelKind};
 
 use crate::error::{Error, Result};
 use crate::estimate::tracked::fit_is_plausible;
+use crate::pipeline::{StageTime, timed};
 use crate::progress::Progress;
 use crate::stack::{CaptureStack, ReadMode};
 use global::{NoiseModel, RegSettings, template_pyramid};
@@ -261,6 +262,9 @@ pub struct AutoMotion {
     pub local_group: usize,
     /// Tile side (pixels) used by the local fit.
     pub tile_px: usize,
+    /// Wall-clock time of each stage, in order (`"motion/prepare"`,
+    /// `"motion/global"`, `"motion/local"`, `"motion/displacement"`).
+    pub timings: Vec<StageTime>,
 }
 
 /// Consecutive captures `a + 1 ..= b` (1-based capture indices), summed.
@@ -464,12 +468,22 @@ pub fn estimate_motion(
     progress: &dyn Progress,
 ) -> Result<AutoMotion> {
     opts.validate(stack.captures())?;
-    let setup = Setup::prepare(stack, opts);
-    let chosen = choose_global(&setup, progress);
-    let global = global_per_capture(&setup, chosen);
-    let local = local_stage(&setup, &global, progress);
-    let mut displacement = per_capture_displacement(&setup, &global.per_capture, &local)?;
-    choose_whole_pixels(&setup, &global, &local, &mut displacement);
+    let mut timings = Vec::new();
+    let setup = timed(&mut timings, "motion/prepare", || {
+        Setup::prepare(stack, opts)
+    });
+    let global = timed(&mut timings, "motion/global", || {
+        let chosen = choose_global(&setup, progress);
+        global_per_capture(&setup, chosen)
+    });
+    let local = timed(&mut timings, "motion/local", || {
+        local_stage(&setup, &global, progress)
+    });
+    let displacement = timed(&mut timings, "motion/displacement", || -> Result<_> {
+        let mut displacement = per_capture_displacement(&setup, &global.per_capture, &local)?;
+        choose_whole_pixels(&setup, &global, &local, &mut displacement);
+        Ok(displacement)
+    })?;
     let (rows, cols) = (setup.rows, setup.cols);
     let local_mask = match &local.field {
         Some(f) => Array2::from_shape_vec((rows, cols), f.mask.clone())
@@ -484,6 +498,7 @@ pub fn estimate_motion(
         global_group: global.group_size,
         local_group: local.group_size,
         tile_px: local.tile,
+        timings,
     })
 }
 
