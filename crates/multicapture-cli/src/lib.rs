@@ -16,7 +16,7 @@ use clap::{Parser, Subcommand};
 #[command(
     name = "multicapture",
     version,
-    about = "Motion-blur-free, low-noise, high-dynamic-range stills from many fast captures of one exposure: simulate, reconstruct, evaluate, info, calibrate, demo, reproduce table1 | motion | robustness",
+    about = "Motion-blur-free, low-noise, high-dynamic-range stills from many fast captures of one exposure: simulate, reconstruct, evaluate, info, calibrate, bench, demo, reproduce table1 | motion | robustness",
     after_help = "Units: electrons inside the pipeline; images in digital values (DV) at the full exposure N*tau. Axis order (capture, row, col). Motion is the scene's displacement on the sensor, (drow, dcol) in pixels, positive = down/right.\n\nStart with `multicapture demo` (needs no data); `multicapture COMMAND --help` lists a command's flags."
 )]
 pub struct Cli {
@@ -42,6 +42,8 @@ enum Command {
     Info(commands::info::Args),
     /// Measure gain, read noise, dark current and full well from stacks (EMVA 1288 photon transfer).
     Calibrate(commands::calibrate::Args),
+    /// Time each stage (simulate or load, motion, estimate, write) at a sensor's size: seconds, Mpixel-reads/s, peak memory.
+    Bench(commands::bench::Args),
     /// Run every method on a built-in moving chart and write an HTML report (needs no data).
     Demo(commands::demo::Args),
     /// Reproduce the paper's experiments: table1 (Table 1 with Figures 6 and 7) and motion (cases past the paper).
@@ -79,6 +81,7 @@ pub fn main() -> ! {
         Command::Evaluate(a) => commands::evaluate::run(a),
         Command::Info(a) => commands::info::run(a),
         Command::Calibrate(a) => commands::calibrate::run(a),
+        Command::Bench(a) => commands::bench::run(a),
         Command::Demo(a) => commands::demo::run(a),
         Command::Reproduce(a) => commands::reproduce::run(a),
     };

@@ -415,50 +415,160 @@ fn number_f32(v: f32) -> String {
     }
 }
 
-/// The value checks of [`CaptureStack::new`]; the first bad value is named
-/// with its (frame, row, col).
-fn check_values(data: ArrayView3<f32>, meta: &StackMeta) -> Result<()> {
-    let e_per_unit = meta.electrons_per_unit();
-    let max_stored = MAX_ELECTRONS / e_per_unit;
-    // The ADC's code range in stored units, widened by half a code.
-    let codes = meta.adc_bits.map(|bits| {
-        let top = ((1u64 << bits) - 1) as f64;
-        let lo = if meta.cds_applied { -top } else { 0.0 };
-        let dv_per_unit = e_per_unit / meta.gain_e_per_dv;
-        (top, (lo - 0.5) / dv_per_unit, (top + 0.5) / dv_per_unit)
-    });
-    let bad = data.indexed_iter().find(|&(_, &v)| {
-        let v = f64::from(v);
-        !v.is_finite() || v.abs() > max_stored || codes.is_some_and(|(_, lo, hi)| v < lo || v > hi)
-    });
-    let Some((idx, &v)) = bad else {
-        return Ok(());
-    };
-    let unit = match meta.units {
-        Units::Dv => "DV",
-        Units::Electrons => "electrons",
-    };
-    let msg = if !v.is_finite() {
-        format!("value {v} at (frame, row, col) = {idx:?}: every value must be finite")
-    } else if f64::from(v).abs() > max_stored {
-        format!(
-            "value {} {unit} at (frame, row, col) = {idx:?} is {} electrons; valid: at most {MAX_ELECTRONS:e} electrons in magnitude (check units and gain_e_per_dv)",
-            number_f32(v),
-            number(f64::from(v) * e_per_unit)
-        )
+/// The value checks of [`CaptureStack::new`] for one sidecar: finite, at
+/// most [`MAX_ELECTRONS`] in magnitude once in electrons, and within the
+/// ADC's codes where the sidecar gives `adc_bits`. The readers run it on
+/// each block of values as they read it ([`crate::io`]), in parallel, so a
+/// stack from a file is checked in the pass that loads it.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct ValueCheck {
+    e_per_unit: f64,
+    /// [`MAX_ELECTRONS`] in stored units.
+    max_stored: f64,
+    /// The largest f32 at most `max_stored`, and the ADC's code range in
+    /// stored units, widened by half a code (infinite without an ADC), as
+    /// the f32 bounds that give the f64 comparisons' answer for every f32
+    /// (so the scan runs on f32 lanes, with no conversion).
+    max32: f32,
+    lo32: f32,
+    hi32: f32,
+}
+
+/// The largest f32 at most `t` (`t` not NaN).
+fn f32_at_most(t: f64) -> f32 {
+    let f = t as f32;
+    if f64::from(f) <= t {
+        f
+    } else if f == f32::INFINITY {
+        f32::MAX
+    } else if f == 0.0 {
+        -f32::from_bits(1)
+    } else if f > 0.0 {
+        f32::from_bits(f.to_bits() - 1)
     } else {
-        let (top, _, _) = codes.unwrap_or_default();
-        let bits = meta.adc_bits.unwrap_or_default();
-        let range = if meta.cds_applied {
-            format!("-{top} to {top} with cds_applied")
-        } else {
-            format!("0 to {top}")
+        f32::from_bits(f.to_bits() + 1)
+    }
+}
+
+/// The smallest f32 at least `t` (`t` not NaN).
+fn f32_at_least(t: f64) -> f32 {
+    -f32_at_most(-t)
+}
+
+/// Values per block of [`ValueCheck::first_bad`]'s branch-free scan.
+const CHECK_BLOCK: usize = 1024;
+/// Values per parallel task of [`check_values`].
+const CHECK_TASK: usize = 1 << 18;
+
+impl ValueCheck {
+    pub(crate) fn new(meta: &StackMeta) -> Self {
+        let e_per_unit = meta.electrons_per_unit();
+        let (lo, hi) = match meta.adc_bits {
+            Some(bits) => {
+                let top = ((1u64 << bits) - 1) as f64;
+                let lo = if meta.cds_applied { -top } else { 0.0 };
+                let dv_per_unit = e_per_unit / meta.gain_e_per_dv;
+                ((lo - 0.5) / dv_per_unit, (top + 0.5) / dv_per_unit)
+            }
+            None => (f64::NEG_INFINITY, f64::INFINITY),
         };
-        format!(
-            "value {v} {unit} at (frame, row, col) = {idx:?} is not a code of the {bits}-bit ADC the sidecar gives (valid: {range}); if the values are not ADC codes, set adc_bits to null"
-        )
+        let max_stored = MAX_ELECTRONS / e_per_unit;
+        ValueCheck {
+            e_per_unit,
+            max_stored,
+            max32: f32_at_most(max_stored),
+            lo32: f32_at_least(lo),
+            hi32: f32_at_most(hi),
+        }
+    }
+
+    /// Whether `v` fails a check: not finite, `|v| > max_stored`, or
+    /// outside `lo..=hi` (NaN fails every comparison, an infinity the first).
+    #[inline]
+    fn bad(&self, v: f32) -> bool {
+        !((v.abs() <= self.max32) & (v >= self.lo32) & (v <= self.hi32))
+    }
+
+    /// The index of the first value of `values` that fails, if any: blocks
+    /// are scanned without branches (so the loop vectorises) and only a
+    /// block with a bad value is searched for it.
+    pub(crate) fn first_bad(&self, values: &[f32]) -> Option<usize> {
+        values
+            .chunks(CHECK_BLOCK)
+            .enumerate()
+            .find(|(_, block)| block.iter().fold(false, |any, &v| any | self.bad(v)))
+            .and_then(|(b, block)| {
+                block
+                    .iter()
+                    .position(|&v| self.bad(v))
+                    .map(|i| b * CHECK_BLOCK + i)
+            })
+    }
+
+    /// The error for the bad value `v` at (frame, row, col) `idx`.
+    pub(crate) fn error(&self, meta: &StackMeta, idx: (usize, usize, usize), v: f32) -> Error {
+        let unit = match meta.units {
+            Units::Dv => "DV",
+            Units::Electrons => "electrons",
+        };
+        let msg = if !v.is_finite() {
+            format!("value {v} at (frame, row, col) = {idx:?}: every value must be finite")
+        } else if f64::from(v).abs() > self.max_stored {
+            format!(
+                "value {} {unit} at (frame, row, col) = {idx:?} is {} electrons; valid: at most {MAX_ELECTRONS:e} electrons in magnitude (check units and gain_e_per_dv)",
+                number_f32(v),
+                number(f64::from(v) * self.e_per_unit)
+            )
+        } else {
+            let bits = meta.adc_bits.unwrap_or_default();
+            let top = ((1u64 << bits) - 1) as f64;
+            let range = if meta.cds_applied {
+                format!("-{top} to {top} with cds_applied")
+            } else {
+                format!("0 to {top}")
+            };
+            format!(
+                "value {v} {unit} at (frame, row, col) = {idx:?} is not a code of the {bits}-bit ADC the sidecar gives (valid: {range}); if the values are not ADC codes, set adc_bits to null"
+            )
+        };
+        Error::InvalidStack(msg)
+    }
+}
+
+/// The (frame, row, col) of element `flat` of a C-order array of `dim`.
+pub(crate) fn unflatten(flat: usize, dim: (usize, usize, usize)) -> (usize, usize, usize) {
+    let (_, rows, cols) = dim;
+    (flat / (rows * cols), flat / cols % rows, flat % cols)
+}
+
+/// The value checks of [`CaptureStack::new`], in parallel; the first bad
+/// value (in (frame, row, col) order, whatever the threads) is named with
+/// its (frame, row, col).
+fn check_values(data: ArrayView3<f32>, meta: &StackMeta) -> Result<()> {
+    use rayon::prelude::*;
+    let check = ValueCheck::new(meta);
+    let bad = match data.as_slice() {
+        Some(values) => values
+            .par_chunks(CHECK_TASK)
+            .enumerate()
+            .find_map_first(|(t, c)| check.first_bad(c).map(|i| t * CHECK_TASK + i))
+            .map(|flat| unflatten(flat, data.dim())),
+        // any other layout: frame by frame, each in logical order
+        None => data
+            .axis_iter(Axis(0))
+            .into_par_iter()
+            .enumerate()
+            .find_map_first(|(k, frame)| {
+                frame
+                    .indexed_iter()
+                    .find(|&(_, &v)| check.bad(v))
+                    .map(|((r, c), _)| (k, r, c))
+            }),
     };
-    Err(Error::InvalidStack(msg))
+    match bad {
+        None => Ok(()),
+        Some(idx) => Err(check.error(meta, idx, data[idx])),
+    }
 }
 
 /// A validated stack: `N + 1` frames (capture, row, col) and their sidecar.
@@ -496,6 +606,15 @@ impl<'a> CaptureStack<'a> {
     }
 
     fn checked(data: CowArray<'a, f32, Ix3>, meta: StackMeta) -> Result<Self> {
+        let stack = Self::values_prechecked(data, meta)?;
+        check_values(stack.data.view(), &stack.meta)?;
+        Ok(stack)
+    }
+
+    /// [`CaptureStack::new`] for frames whose values a reader has already
+    /// checked with [`ValueCheck`] for this `meta` as it read them: the
+    /// sidecar and the shape are checked here, the values not again.
+    pub(crate) fn values_prechecked(data: CowArray<'a, f32, Ix3>, meta: StackMeta) -> Result<Self> {
         meta.validate()?;
         let (frames, rows, cols) = data.dim();
         if frames < 3 {
@@ -514,7 +633,6 @@ impl<'a> CaptureStack<'a> {
                 "frames are {rows}x{cols}: need at least one pixel"
             )));
         }
-        check_values(data.view(), &meta)?;
         Ok(CaptureStack {
             data,
             meta,
@@ -736,6 +854,51 @@ impl<'a> CaptureStack<'a> {
 mod tests {
     use super::*;
     use ndarray::ShapeBuilder;
+
+    /// The f32 bounds of the value check answer as the f64 comparisons do,
+    /// for values at, just inside and just outside each bound.
+    #[test]
+    fn value_check_bounds_in_f32_agree_with_f64() {
+        let next = |v: f32, up: bool| {
+            let b = v.to_bits();
+            match (v >= 0.0, up) {
+                _ if v == 0.0 => f32::from_bits(1) * if up { 1.0 } else { -1.0 },
+                (true, true) | (false, false) => f32::from_bits(b + 1),
+                _ => f32::from_bits(b - 1),
+            }
+        };
+        for t in [
+            0.1f64,
+            -0.1,
+            1e15,
+            2.5e-8,
+            -3.0e38,
+            1e39,
+            255.5,
+            -255.5,
+            0.0,
+            1.0 / 3.0,
+        ] {
+            let lo = f32_at_most(t);
+            let hi = f32_at_least(t);
+            assert!(f64::from(lo) <= t && f64::from(hi) >= t, "{t}");
+            for v in [
+                lo,
+                hi,
+                next(lo, true),
+                next(hi, false),
+                next(lo, false),
+                next(hi, true),
+            ] {
+                if v.is_finite() {
+                    assert_eq!(v <= lo, f64::from(v) <= t, "{v} <= {t}");
+                    assert_eq!(v >= hi, f64::from(v) >= t, "{v} >= {t}");
+                }
+            }
+        }
+        assert_eq!(f32_at_most(1e300), f32::MAX);
+        assert_eq!(f32_at_least(f64::NEG_INFINITY), f32::NEG_INFINITY);
+    }
 
     /// A stack over borrowed frames, in C order or in any other layout,
     /// reconstructs to the bit as the stack that owns them, and borrowing

@@ -68,16 +68,8 @@ pub fn run(args: Args) -> Result<()> {
         "frame", "min", "max", "mean", "std"
     )?;
     for k in 0..frames {
-        let f = stack.frame(k);
-        let n = f.len() as f64;
-        let (mut lo, mut hi, mut sum, mut sum2) = (f64::INFINITY, f64::NEG_INFINITY, 0.0, 0.0);
-        for &v in f.iter() {
-            let v = f64::from(v);
-            lo = lo.min(v);
-            hi = hi.max(v);
-            sum += v;
-            sum2 += v * v;
-        }
+        let FrameStats { lo, hi, sum, sum2 } = frame_stats(stack.frame(k));
+        let n = (rows * cols) as f64;
         let mean = sum / n;
         let var = if n > 1.0 {
             ((sum2 - n * mean * mean) / (n - 1.0)).max(0.0)
@@ -92,4 +84,74 @@ pub fn run(args: Args) -> Result<()> {
     }
     super::print_warnings(&loaded.warnings());
     Ok(())
+}
+
+/// Extremes and sums of one frame's values.
+#[derive(Clone, Copy)]
+struct FrameStats {
+    lo: f64,
+    hi: f64,
+    sum: f64,
+    sum2: f64,
+}
+
+/// Lanes of the per-row sums (independent accumulators the compiler
+/// can vectorise).
+const LANES: usize = 4;
+
+/// [`FrameStats`] of a frame: rows in parallel, each summed in f64 over
+/// [`LANES`] lanes, the rows' sums added in row order (the same numbers
+/// whatever the threads).
+fn frame_stats(frame: ndarray::ArrayView2<f32>) -> FrameStats {
+    use rayon::prelude::*;
+    let row_stats = |row: ndarray::ArrayView1<f32>| {
+        let (mut lo, mut hi) = ([f32::INFINITY; LANES], [f32::NEG_INFINITY; LANES]);
+        let (mut s, mut s2) = ([0.0f64; LANES], [0.0f64; LANES]);
+        let mut add = |l: usize, v: f32| {
+            lo[l] = lo[l].min(v);
+            hi[l] = hi[l].max(v);
+            let x = f64::from(v);
+            s[l] += x;
+            s2[l] += x * x;
+        };
+        match row.as_slice() {
+            Some(values) => {
+                let mut blocks = values.chunks_exact(LANES);
+                for block in &mut blocks {
+                    for (l, &v) in block.iter().enumerate() {
+                        add(l, v);
+                    }
+                }
+                for &v in blocks.remainder() {
+                    add(0, v);
+                }
+            }
+            None => row.iter().for_each(|&v| add(0, v)),
+        }
+        FrameStats {
+            lo: f64::from(lo.into_iter().fold(f32::INFINITY, f32::min)),
+            hi: f64::from(hi.into_iter().fold(f32::NEG_INFINITY, f32::max)),
+            sum: s.iter().sum(),
+            sum2: s2.iter().sum(),
+        }
+    };
+    let rows: Vec<FrameStats> = frame
+        .axis_iter(ndarray::Axis(0))
+        .into_par_iter()
+        .map(row_stats)
+        .collect();
+    rows.into_iter().fold(
+        FrameStats {
+            lo: f64::INFINITY,
+            hi: f64::NEG_INFINITY,
+            sum: 0.0,
+            sum2: 0.0,
+        },
+        |a, r| FrameStats {
+            lo: a.lo.min(r.lo),
+            hi: a.hi.max(r.hi),
+            sum: a.sum + r.sum,
+            sum2: a.sum2 + r.sum2,
+        },
+    )
 }

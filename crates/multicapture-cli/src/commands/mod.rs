@@ -1,6 +1,7 @@
 //! One module per subcommand.
 
 pub mod batch;
+pub mod bench;
 pub mod calibrate;
 pub mod demo;
 pub mod evaluate;

@@ -83,7 +83,8 @@ pub struct Args {
     /// Write an 8-bit tone-mapped preview, .png.
     #[arg(long, value_name = "FILE.png")]
     pub preview: Option<PathBuf>,
-    /// Print the wall-clock time of each stage (motion, estimate) to stderr.
+    /// Print the wall-clock time of each stage (load, motion, estimate,
+    /// write) to stderr.
     #[arg(long)]
     pub timings: bool,
     /// Where the sidecar leaves gain_e_per_dv or read_noise_e null, measure
@@ -245,7 +246,9 @@ pub fn run_one(
         }
     }
 
+    let load_started = std::time::Instant::now();
     let mut loaded = super::read_stack_as(&job.stack, meta, calibrate)?;
+    let load_s = load_started.elapsed().as_secs_f64();
     let mut calibration_notes = Vec::new();
     if !loaded.uncalibrated.is_empty() {
         calibration_notes.push(calibrate_in_place(&mut loaded)?);
@@ -288,6 +291,7 @@ pub fn run_one(
         ));
     }
     if job.timings {
+        eprintln!("load: {load_s:.3} s");
         for t in &out.timings {
             eprintln!("{}: {:.3} s", t.stage, t.seconds);
         }
@@ -342,6 +346,7 @@ pub fn run_one(
         others: &others,
         what: &what,
     };
+    let write_started = std::time::Instant::now();
     let written = write_outputs(job, &out, &fits);
     if written.is_err() {
         for p in &outputs {
@@ -354,6 +359,9 @@ pub fn run_one(
         if staged.exists() {
             std::fs::rename(&staged, p).with_context(|| format!("{}", p.display()))?;
         }
+    }
+    if job.timings {
+        eprintln!("write: {:.3} s", write_started.elapsed().as_secs_f64());
     }
     Ok(warnings)
 }

@@ -38,6 +38,9 @@ pub struct Args {
     /// Scene: an image file (8/16-bit gray PNG or TIFF; color is converted to
     /// luma; 16-bit is scaled to 0..255 levels) or a built-in chart:NAME
     /// (checker, chirp-square, chirp-smooth, step-wedge, dead-leaves).
+    /// Either may end in @ROWSxCOLS for another size: a chart rendered at
+    /// that size (chart:dead-leaves@3000x4000), an image resampled to it
+    /// (photo.png@3000x4000, bilinear).
     #[arg(
         long,
         required_unless_present = "scene_frames",
@@ -217,6 +220,11 @@ pub fn run(args: Args) -> Result<()> {
     let mut inputs = Vec::new();
     match &scene {
         SceneSpec::File(p) => inputs.push(p.clone()),
+        SceneSpec::Sized { scene, .. } => {
+            if let SceneSpec::File(p) = scene.as_ref() {
+                inputs.push(p.clone());
+            }
+        }
         SceneSpec::Frames(dir) => inputs.extend(multicapture::io::stack_file::frame_files(dir)?),
         SceneSpec::Chart(_) => {}
     }

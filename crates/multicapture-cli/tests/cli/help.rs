@@ -96,6 +96,18 @@ fn every_subcommand_has_help_with_units() {
             &["DV", "paper_std", "psnr_db"],
         ),
         ("info", &["--meta"], &["sidecar", "NAME.npy"]),
+        (
+            "bench",
+            &[
+                "--stack",
+                "--size",
+                "--captures",
+                "--scene",
+                "--run",
+                "--json",
+            ],
+            &["ROWSxCOLS", "Mpixel-reads", "ESTIMATOR:MOTION"],
+        ),
     ];
     for (sub, flags, words) in cases {
         let (listed, text) = help(sub);

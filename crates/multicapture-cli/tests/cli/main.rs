@@ -8,6 +8,7 @@
 
 mod bad_input;
 mod batch;
+mod bench;
 mod calibration;
 mod fits;
 mod guards;

@@ -14,7 +14,7 @@ use std::io::{BufReader, Read, Seek, Write};
 use std::path::Path;
 
 use ndarray::{Array2, ArrayBase, ArrayD, ArrayView2, Data, Dimension};
-use ndarray_npy::{ReadNpyExt, WritableElement, WriteNpyExt};
+use ndarray_npy::{WritableElement, WriteNpyExt};
 
 use super::atomic::write_atomic;
 use crate::error::{Error, Result};
@@ -114,47 +114,100 @@ fn read_up_to(r: &mut impl Read, buf: &mut [u8]) -> std::io::Result<usize> {
     Ok(got)
 }
 
-/// The size in bytes of one element of a `.npy` dtype we read (float32,
-/// float64, uint16, uint8 in either byte order), or `None` for any other.
-fn npy_item_bytes(descr: &str) -> Option<usize> {
-    match descr.trim_matches(|c| c == '\'' || c == '"') {
-        "<f4" | ">f4" | "=f4" => Some(4),
-        "<f8" | ">f8" | "=f8" => Some(8),
-        "<u2" | ">u2" | "=u2" => Some(2),
-        "|u1" | "<u1" | ">u1" | "=u1" => Some(1),
-        _ => None,
+/// The element types of `.npy` files we read, and their byte order.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum NpyDtype {
+    F32 { big_endian: bool },
+    F64 { big_endian: bool },
+    U16 { big_endian: bool },
+    U8,
+}
+
+impl NpyDtype {
+    /// float32, float64, uint16, uint8 in either byte order (`=` is the
+    /// machine's), or `None` for any other descriptor.
+    fn parse(descr: &str) -> Option<Self> {
+        let d = descr.trim_matches(|c| c == '\'' || c == '"');
+        let (order, kind) = d.split_at_checked(1)?;
+        let big_endian = match order {
+            "<" => false,
+            ">" => true,
+            "=" => cfg!(target_endian = "big"),
+            "|" => return (kind == "u1").then_some(NpyDtype::U8),
+            _ => return None,
+        };
+        match kind {
+            "f4" => Some(NpyDtype::F32 { big_endian }),
+            "f8" => Some(NpyDtype::F64 { big_endian }),
+            "u2" => Some(NpyDtype::U16 { big_endian }),
+            "u1" => Some(NpyDtype::U8),
+            _ => None,
+        }
+    }
+
+    /// Bytes per element.
+    fn size(self) -> usize {
+        match self {
+            NpyDtype::F32 { .. } => 4,
+            NpyDtype::F64 { .. } => 8,
+            NpyDtype::U16 { .. } => 2,
+            NpyDtype::U8 => 1,
+        }
+    }
+
+    /// Converts the raw elements in `bytes` into `out` (as many as `out`
+    /// holds): float64 rounded to the nearest f32, the integers exactly.
+    fn convert(self, bytes: &[u8], out: &mut [f32]) {
+        fn each<const N: usize>(bytes: &[u8], out: &mut [f32], f: impl Fn([u8; N]) -> f32) {
+            for (o, b) in out.iter_mut().zip(bytes.chunks_exact(N)) {
+                *o = f(b.try_into().expect("chunks_exact gives N bytes"));
+            }
+        }
+        match self {
+            NpyDtype::F32 { big_endian: false } => each(bytes, out, f32::from_le_bytes),
+            NpyDtype::F32 { big_endian: true } => each(bytes, out, f32::from_be_bytes),
+            NpyDtype::F64 { big_endian: false } => {
+                each(bytes, out, |b| f64::from_le_bytes(b) as f32)
+            }
+            NpyDtype::F64 { big_endian: true } => {
+                each(bytes, out, |b| f64::from_be_bytes(b) as f32)
+            }
+            NpyDtype::U16 { big_endian: false } => {
+                each(bytes, out, |b| f32::from(u16::from_le_bytes(b)))
+            }
+            NpyDtype::U16 { big_endian: true } => {
+                each(bytes, out, |b| f32::from(u16::from_be_bytes(b)))
+            }
+            NpyDtype::U8 => each(bytes, out, |[b]: [u8; 1]| f32::from(b)),
+        }
     }
 }
 
-/// Reads a `.npy` file of any shape whose dtype is float32, float64, uint16
-/// or uint8 (either byte order), converting to f32 (float64 is rounded to
-/// the nearest f32; the integer types convert exactly). The project's own
-/// formats are float32 and uint16; the others are accepted for convenience.
-///
-/// Nothing the header declares is trusted before it is checked: the data it
-/// declares must be in the file, and the array (with the copy a conversion
-/// needs) must fit in the memory limit ([`crate::limits`]); both are
-/// checked before anything of that size is allocated.
-pub fn read_npy_f32(path: &Path) -> Result<ArrayD<f32>> {
+/// An open `.npy` file whose header has been read and checked against the
+/// file and the memory limit: what [`read_npy_values`] reads from.
+struct NpyFile {
+    file: File,
+    dtype: NpyDtype,
+    shape: Vec<usize>,
+    fortran: bool,
+    data_start: u64,
+}
+
+/// Opens a `.npy` file and checks its header (see [`read_npy_f32`]).
+fn open_npy(path: &Path) -> Result<NpyFile> {
     let mut file = File::open(path).map_err(|e| Error::io(path, e))?;
     let file_len = file.metadata().map_err(|e| Error::io(path, e))?.len();
     let (header, data_start) = read_npy_header(path, &mut file, file_len)?;
     let descr = header.type_descriptor.to_string();
-    let item = npy_item_bytes(&descr).ok_or_else(|| {
+    let dtype = NpyDtype::parse(&descr).ok_or_else(|| {
         Error::format(
             path,
             format!("dtype {descr} is not supported; valid: float32, float64, uint16, uint8"),
         )
     })?;
-    let shape = &header.shape;
-    let shape_text = format!(
-        "({})",
-        shape
-            .iter()
-            .map(usize::to_string)
-            .collect::<Vec<_>>()
-            .join(", ")
-    );
+    let item = dtype.size();
+    let shape = header.shape;
+    let shape_text = shape_text(&shape);
     // ndarray needs the product of the non-zero axis lengths, in bytes, to
     // fit in an isize even where a zero axis makes the array empty.
     let nonzero: Vec<usize> = shape.iter().copied().filter(|&d| d != 0).collect();
@@ -166,7 +219,7 @@ pub fn read_npy_f32(path: &Path) -> Result<ArrayD<f32>> {
             ),
         ));
     }
-    let data_bytes = crate::limits::array_bytes(shape, item);
+    let data_bytes = crate::limits::array_bytes(&shape, item);
     let in_file = u128::from(file_len - data_start);
     if data_bytes.is_none_or(|b| b > in_file) {
         return Err(Error::format(
@@ -181,51 +234,170 @@ pub fn read_npy_f32(path: &Path) -> Result<ArrayD<f32>> {
             ),
         ));
     }
-    // The f32 array, the source array where it is converted, and a copy
-    // where a Fortran-order array is made C order.
-    let f32_bytes = crate::limits::array_bytes(shape, 4);
-    let copies = 1 + u128::from(item != 4) + u128::from(header.layout.is_fortran());
+    // The f32 array, and a copy where a Fortran-order array is made C
+    // order (other types are converted a block at a time, in place).
+    let fortran = header.layout.is_fortran();
+    let f32_bytes = crate::limits::array_bytes(&shape, 4);
+    let copies = 1 + u128::from(fortran);
     let needed = f32_bytes.and_then(|b| b.checked_mul(copies));
     crate::limits::check_memory(
         format!("{}: an array of shape {shape_text}", path.display()),
         needed,
     )?;
-    file.seek(std::io::SeekFrom::Start(0))
-        .map_err(|e| Error::io(path, e))?;
-    let reader = BufReader::new(file);
-    let npy_err = |e: ndarray_npy::ReadNpyError| Error::format(path, format!("bad .npy data: {e}"));
-    match item {
-        4 => ArrayD::<f32>::read_npy(reader).map_err(npy_err),
-        8 => Ok(ArrayD::<f64>::read_npy(reader)
-            .map_err(npy_err)?
-            .mapv(|v| v as f32)),
-        2 => Ok(ArrayD::<u16>::read_npy(reader)
-            .map_err(npy_err)?
-            .mapv(f32::from)),
-        _ => Ok(ArrayD::<u8>::read_npy(reader)
-            .map_err(npy_err)?
-            .mapv(f32::from)),
+    Ok(NpyFile {
+        file,
+        dtype,
+        shape,
+        fortran,
+        data_start,
+    })
+}
+
+fn shape_text(shape: &[usize]) -> String {
+    format!(
+        "({})",
+        shape
+            .iter()
+            .map(usize::to_string)
+            .collect::<Vec<_>>()
+            .join(", ")
+    )
+}
+
+/// Elements per block that [`read_npy_values`] reads, converts and checks
+/// while it is in the core's cache (256 KiB of f32).
+const NPY_BLOCK: usize = 1 << 16;
+
+/// Fills `buf` from `file` at `offset`.
+#[cfg(unix)]
+fn read_exact_at(file: &File, buf: &mut [u8], offset: u64) -> std::io::Result<()> {
+    std::os::unix::fs::FileExt::read_exact_at(file, buf, offset)
+}
+
+/// Fills `buf` from `file` at `offset`.
+#[cfg(windows)]
+fn read_exact_at(file: &File, mut buf: &mut [u8], mut offset: u64) -> std::io::Result<()> {
+    while !buf.is_empty() {
+        match std::os::windows::fs::FileExt::seek_read(file, buf, offset) {
+            Ok(0) => return Err(std::io::ErrorKind::UnexpectedEof.into()),
+            Ok(n) => {
+                buf = &mut buf[n..];
+                offset += n as u64;
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(e),
+        }
     }
+    Ok(())
+}
+
+/// Reads the data of an opened `.npy` straight into the f32 array's own
+/// buffer, blocks in parallel, each converted from the file's type and
+/// handed to `check` (which returns the index of a bad value in the
+/// block, if any) while it is in cache. Returns the array in C order and
+/// the C-order index of the first value `check` refused. A Fortran-order
+/// file is made C order after reading (one copy) and is not checked here.
+fn read_npy_values(
+    path: &Path,
+    npy: NpyFile,
+    check: Option<&(dyn Fn(&[f32]) -> Option<usize> + Sync)>,
+) -> Result<(ArrayD<f32>, Option<usize>)> {
+    use ndarray::ShapeBuilder;
+    use rayon::prelude::*;
+    let n: usize = npy.shape.iter().product();
+    let item = npy.dtype.size();
+    let check = if npy.fortran { None } else { check };
+    let mut values = vec![0.0f32; n];
+    let bad = values
+        .par_chunks_mut(NPY_BLOCK)
+        .enumerate()
+        .map_init(Vec::new, |bytes: &mut Vec<u8>, (b, out)| {
+            bytes.resize(out.len() * item, 0);
+            let offset = npy.data_start + (b * NPY_BLOCK * item) as u64;
+            read_exact_at(&npy.file, bytes, offset).map_err(|e| Error::io(path, e))?;
+            npy.dtype.convert(bytes, out);
+            Ok(check.and_then(|c| c(out)).map(|i| b * NPY_BLOCK + i))
+        })
+        .collect::<Result<Vec<Option<usize>>>>()?
+        .into_iter()
+        .flatten()
+        .next();
+    let shape = ndarray::IxDyn(&npy.shape);
+    let bad_shape = |e: ndarray::ShapeError| Error::format(path, format!("bad .npy data: {e}"));
+    let array = if npy.fortran {
+        ArrayD::from_shape_vec(shape.f(), values)
+            .map_err(bad_shape)?
+            .as_standard_layout()
+            .into_owned()
+    } else {
+        ArrayD::from_shape_vec(shape, values).map_err(bad_shape)?
+    };
+    Ok((array, bad))
+}
+
+/// Reads a `.npy` file of any shape whose dtype is float32, float64, uint16
+/// or uint8 (either byte order), converting to f32 (float64 is rounded to
+/// the nearest f32; the integer types convert exactly). The project's own
+/// formats are float32 and uint16; the others are accepted for convenience.
+/// C-order data is read straight into the array's buffer, in parallel
+/// blocks; Fortran order is made C order (one copy).
+///
+/// Nothing the header declares is trusted before it is checked: the data it
+/// declares must be in the file, and the array (with the copy a Fortran
+/// layout needs) must fit in the memory limit ([`crate::limits`]); both are
+/// checked before anything of that size is allocated.
+pub fn read_npy_f32(path: &Path) -> Result<ArrayD<f32>> {
+    let npy = open_npy(path)?;
+    Ok(read_npy_values(path, npy, None)?.0)
+}
+
+/// The error for an array of `shape` where `D`'s number of dimensions is needed.
+fn wrong_dimensions<D: Dimension>(path: &Path, shape: &[usize], what: &str) -> Error {
+    Error::format(
+        path,
+        format!(
+            "array has shape {shape:?} ({} dimensions); valid: {} dimensions, {what}",
+            shape.len(),
+            D::NDIM.map_or("a fixed number of".to_string(), |n| n.to_string()),
+        ),
+    )
 }
 
 /// Reads a `.npy` file as f32 (see [`read_npy_f32`]) and checks that it has
-/// `D`'s number of dimensions; `what` names the expected shape for the
-/// error message, e.g. `"(rows, cols)"`.
+/// `D`'s number of dimensions (before reading the data); `what` names the
+/// expected shape for the error message, e.g. `"(rows, cols)"`.
 pub fn read_npy_f32_dim<D: Dimension>(path: &Path, what: &str) -> Result<ndarray::Array<f32, D>> {
-    let a = read_npy_f32(path)?;
+    Ok(read_npy_checked::<D>(path, what, None)?.0)
+}
+
+/// [`read_npy_f32_dim`] that hands each block of values to `check` as it
+/// is read (see [`read_npy_values`]); returns the array and the
+/// (C-order, flat) index of the first value `check` refused. A
+/// Fortran-order file's values are checked after it is made C order.
+pub(crate) fn read_npy_checked<D: Dimension>(
+    path: &Path,
+    what: &str,
+    check: Option<&(dyn Fn(&[f32]) -> Option<usize> + Sync)>,
+) -> Result<(ndarray::Array<f32, D>, Option<usize>)> {
+    let npy = open_npy(path)?;
+    if D::NDIM.is_some_and(|n| n != npy.shape.len()) {
+        return Err(wrong_dimensions::<D>(path, &npy.shape, what));
+    }
+    let fortran = npy.fortran;
+    let (a, mut bad) = read_npy_values(path, npy, check)?;
+    if fortran && let Some(c) = check {
+        use rayon::prelude::*;
+        bad = a.as_slice().and_then(|v| {
+            v.par_chunks(NPY_BLOCK)
+                .enumerate()
+                .find_map_first(|(b, x)| c(x).map(|i| b * NPY_BLOCK + i))
+        });
+    }
     let shape = a.shape().to_vec();
-    a.into_dimensionality::<D>()
-        .map(|a| a.as_standard_layout().into_owned())
-        .map_err(|_| {
-            Error::format(
-                path,
-                format!(
-                    "array has shape {shape:?} ({} dimensions); valid: {} dimensions, {what}",
-                    shape.len(),
-                    D::NDIM.map_or("a fixed number of".to_string(), |n| n.to_string()),
-                ),
-            )
-        })
+    let a = a
+        .into_dimensionality::<D>()
+        .map_err(|_| wrong_dimensions::<D>(path, &shape, what))?;
+    Ok((a, bad))
 }
 
 fn write_npy<A, S, D>(path: &Path, array: &ArrayBase<S, D>) -> Result<()>
@@ -410,7 +582,40 @@ fn tiff_err(path: &Path, e: tiff::TiffError) -> Error {
 /// grayscale, one sample per pixel. Pages may differ in size here; callers
 /// that need equal sizes check.
 pub(crate) fn read_tiff_pages(path: &Path) -> Result<Vec<Array2<f32>>> {
-    read_tiff_up_to(path, usize::MAX)
+    let mut pages = Vec::new();
+    read_tiff_each(path, usize::MAX, |_, page| {
+        pages.push(page);
+        Ok(())
+    })?;
+    Ok(pages)
+}
+
+/// Every page of a TIFF stack appended to one buffer as it is decoded (so
+/// the stack is never held twice): the frames `(pages, rows, cols)`. Pages
+/// of another size than the first are refused, naming the page.
+pub(crate) fn read_tiff_stack(path: &Path) -> Result<ndarray::Array3<f32>> {
+    let mut values: Vec<f32> = Vec::new();
+    let mut first = (0, 0);
+    let mut count = 0;
+    read_tiff_each(path, usize::MAX, |i, page| {
+        if i == 0 {
+            first = page.dim();
+        } else if page.dim() != first {
+            let this = page.dim();
+            return Err(Error::format(
+                path,
+                format!(
+                    "page {i} is {}x{} but the first frame is {}x{}; every frame must be the same size",
+                    this.0, this.1, first.0, first.1
+                ),
+            ));
+        }
+        values.extend_from_slice(page.as_slice().expect("a decoded page is C order"));
+        count += 1;
+        Ok(())
+    })?;
+    ndarray::Array3::from_shape_vec((count, first.0, first.1), values)
+        .map_err(|e| Error::format(path, format!("cannot stack the frames: {e}")))
 }
 
 /// The most pages a TIFF stack may have: the reset read plus
@@ -459,16 +664,21 @@ pub(crate) fn tiff_decoder<R: Read + Seek>(
 }
 
 /// Decodes the first `max_pages` pages (at least one) of a TIFF. Before each
-/// page is decoded, the pages so far and this one (as f32, twice: the pages
-/// and the stack built from them) are checked against the memory limit.
-fn read_tiff_up_to(path: &Path, max_pages: usize) -> Result<Vec<Array2<f32>>> {
+/// page is decoded, the pages so far and this one (as f32, with room for the
+/// page's decoding buffers) are checked against the memory limit.
+/// Each page goes to `sink` (with its index) as soon as it is decoded.
+fn read_tiff_each(
+    path: &Path,
+    max_pages: usize,
+    mut sink: impl FnMut(usize, Array2<f32>) -> Result<()>,
+) -> Result<()> {
     let file = File::open(path).map_err(|e| Error::io(path, e))?;
     let file_len = file.metadata().map_err(|e| Error::io(path, e))?.len();
     let mut dec = tiff_decoder(path, BufReader::new(file))?;
-    let mut pages: Vec<Array2<f32>> = Vec::new();
+    let mut pages = 0;
     let mut total_px: u128 = 0;
     loop {
-        let page = pages.len();
+        let page = pages;
         let (w, h) = dec.dimensions().map_err(|e| tiff_err(path, e))?;
         total_px += u128::from(w) * u128::from(h);
         crate::limits::check_memory(
@@ -480,11 +690,12 @@ fn read_tiff_up_to(path: &Path, max_pages: usize) -> Result<Vec<Array2<f32>>> {
             total_px.checked_mul(8),
         )?;
         dec = dec.with_limits(page_limits(file_len)?);
-        pages.push(read_tiff_page(path, page, &mut dec)?);
-        if !dec.more_images() || pages.len() >= max_pages {
+        sink(page, read_tiff_page(path, page, &mut dec)?)?;
+        pages += 1;
+        if !dec.more_images() || pages >= max_pages {
             break;
         }
-        if pages.len() >= MAX_TIFF_PAGES {
+        if pages >= MAX_TIFF_PAGES {
             return Err(Error::format(
                 path,
                 format!(
@@ -496,7 +707,7 @@ fn read_tiff_up_to(path: &Path, max_pages: usize) -> Result<Vec<Array2<f32>>> {
         dec = dec.with_limits(tag_limits(file_len)?);
         dec.next_image().map_err(|e| tiff_err(path, e))?;
     }
-    Ok(pages)
+    Ok(())
 }
 
 fn read_tiff_page<R: Read + Seek>(
@@ -529,10 +740,11 @@ fn read_tiff_page<R: Read + Seek>(
 
 fn write_tiff_f32(path: &Path, image: &Array2<f32>) -> Result<()> {
     let (w, h) = image_dims(path, image.nrows(), image.ncols())?;
-    let data: Vec<f32> = image.iter().copied().collect();
+    let standard = image.as_standard_layout();
+    let data = standard.as_slice().expect("standard layout is contiguous");
     write_atomic(path, |wr| {
         let mut enc = tiff::encoder::TiffEncoder::new(wr).map_err(|e| tiff_err(path, e))?;
-        enc.write_image::<tiff::encoder::colortype::Gray32Float>(w, h, &data)
+        enc.write_image::<tiff::encoder::colortype::Gray32Float>(w, h, data)
             .map_err(|e| tiff_err(path, e))
     })
 }
@@ -661,8 +873,12 @@ pub fn read_image(path: &Path) -> Result<Array2<f32>> {
     match extension(path).as_str() {
         "png" => read_png(path),
         "tif" | "tiff" => {
-            let mut pages = read_tiff_up_to(path, 1)?;
-            Ok(pages.swap_remove(0))
+            let mut first = None;
+            read_tiff_each(path, 1, |_, page| {
+                first = Some(page);
+                Ok(())
+            })?;
+            first.ok_or_else(|| Error::format(path, "TIFF: no page"))
         }
         "exr" => read_exr(path),
         "npy" => read_npy_f32_dim::<ndarray::Ix2>(path, "(rows, cols)"),

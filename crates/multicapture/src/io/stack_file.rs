@@ -37,12 +37,14 @@ use rayon::prelude::*;
 
 use super::atomic::{StagedFile, stage};
 use super::image_file::{
-    extension, png_dimensions, read_npy_f32_dim, read_png, read_tiff_pages, tiff_decoder,
+    extension, png_dimensions, read_npy_checked, read_npy_f32_dim, read_png, read_tiff_pages,
+    read_tiff_stack, tiff_decoder,
 };
 use crate::error::{Error, Result};
 use crate::pixel_maps::PixelMaps;
 use crate::stack::{
-    CaptureStack, FORMAT_NAME, FORMAT_VERSION, MotionTruth, PixelMapFiles, StackMeta,
+    CaptureStack, FORMAT_NAME, FORMAT_VERSION, MotionTruth, PixelMapFiles, StackMeta, ValueCheck,
+    unflatten,
 };
 
 /// A stack read from disk, with the simulator's ground truth when present.
@@ -262,9 +264,16 @@ fn read_stack_as(path: &Path, meta: Option<&Path>, uncalibrated: bool) -> Result
         });
     }
     let mut other_integrations = Vec::new();
+    // a .npy is checked as it is read; the first bad value, if any, is
+    // reported after the sidecar and the shape (as CaptureStack::new does)
+    let mut npy_checked = None;
     let data = match &source {
-        Source::Npy(p) => read_npy_frames(p)?,
-        Source::Tiff(p) => read_tiff_frames(p)?,
+        Source::Npy(p) => {
+            let (data, bad) = read_npy_frames(p, &meta)?;
+            npy_checked = Some(bad);
+            data
+        }
+        Source::Tiff(p) => read_tiff_stack(p)?,
         Source::Folder(p) => read_folder_frames(p)?,
         Source::Fits(_) => {
             let r = ramp.as_mut().map(|r| std::mem::take(&mut r.integrations));
@@ -279,7 +288,17 @@ fn read_stack_as(path: &Path, meta: Option<&Path>, uncalibrated: bool) -> Result
     let truth_section = meta.truth.clone();
     let map_files = meta.pixel_maps.clone();
     let meta_for_others = meta.clone();
-    let stack = CaptureStack::new(data, meta).map_err(|e| match e {
+    let stack = match npy_checked {
+        Some(bad) => CaptureStack::values_prechecked(data.into(), meta).and_then(|s| match bad {
+            Some(idx) => {
+                let check = ValueCheck::new(s.meta());
+                Err(check.error(s.meta(), idx, s.data()[idx]))
+            }
+            None => Ok(s),
+        }),
+        None => CaptureStack::new(data, meta),
+    }
+    .map_err(|e| match e {
         Error::InvalidStack(msg) => Error::InvalidStack(format!("{}: {msg}", data_path.display())),
         other => other,
     })?;
@@ -515,14 +534,19 @@ pub fn parse_sidecar_partial(path: &Path, text: &str) -> Result<(StackMeta, Vec<
     Ok((meta, missing))
 }
 
-fn read_npy_frames(path: &Path) -> Result<Array3<f32>> {
-    read_npy_f32_dim::<ndarray::Ix3>(path, "(N+1, rows, cols)")
-}
-
-fn stack_frames(path: &Path, frames: Vec<Array2<f32>>) -> Result<Array3<f32>> {
-    let views: Vec<_> = frames.iter().map(|f| f.view()).collect();
-    ndarray::stack(Axis(0), &views)
-        .map_err(|e| Error::format(path, format!("cannot stack the frames: {e}")))
+/// The frames of a `.npy` stack, each value checked for `meta` as it is
+/// read ([`ValueCheck`]): the array and the (frame, row, col) of the first
+/// bad value, if any.
+fn read_npy_frames(
+    path: &Path,
+    meta: &StackMeta,
+) -> Result<(Array3<f32>, Option<(usize, usize, usize)>)> {
+    let check = ValueCheck::new(meta);
+    let first_bad = |values: &[f32]| check.first_bad(values);
+    let (data, bad) =
+        read_npy_checked::<ndarray::Ix3>(path, "(N+1, rows, cols)", Some(&first_bad))?;
+    let dim = data.dim();
+    Ok((data, bad.map(|flat| unflatten(flat, dim))))
 }
 
 fn stage_npy<S, D>(path: &Path, array: &ndarray::ArrayBase<S, D>) -> Result<StagedFile>
@@ -554,15 +578,6 @@ fn check_same_size(
         ));
     }
     Ok(())
-}
-
-fn read_tiff_frames(path: &Path) -> Result<Array3<f32>> {
-    let pages = read_tiff_pages(path)?;
-    let first = pages[0].dim();
-    for (i, p) in pages.iter().enumerate() {
-        check_same_size(path, &format!("page {i}"), first, p.dim())?;
-    }
-    stack_frames(path, pages)
 }
 
 /// The frame files of a folder in natural order (`.png`, `.tif`, `.tiff`,
@@ -637,22 +652,30 @@ fn read_folder_frames(dir: &Path) -> Result<Array3<f32>> {
             ),
         ));
     }
-    // What the headers declare, before any frame is decoded: the frames as
-    // f32 and the stack built from them.
-    let mut pixels: u128 = 0;
+    // What the headers declare, before any frame is decoded: every frame
+    // the first one's size, and the stack (f32) with a frame being decoded
+    // per thread.
+    let mut dims = Vec::with_capacity(files.len());
     for p in &files {
         let (w, h) = frame_dimensions(p)?;
-        pixels += u128::from(w) * u128::from(h);
+        dims.push((h as usize, w as usize));
     }
-    crate::limits::check_memory(
-        format!("{}: {} frames", dir.display(), files.len()),
-        pixels.checked_mul(8),
-    )?;
-    let frames: Vec<Array2<f32>> = files
-        .par_iter()
-        .map(|p| {
-            if extension(p) == "png" {
-                read_png(p)
+    let first = dims[0];
+    for (p, &d) in files.iter().zip(&dims) {
+        check_same_size(p, "frame", first, d)?;
+    }
+    let frame_bytes = crate::limits::array_bytes(&[first.0, first.1], 4);
+    let bytes = frame_bytes.and_then(|b| {
+        b.checked_mul(files.len() as u128 + 2 * rayon::current_num_threads() as u128)
+    });
+    crate::limits::check_memory(format!("{}: {} frames", dir.display(), files.len()), bytes)?;
+    let mut data = Array3::<f32>::zeros((files.len(), first.0, first.1));
+    data.axis_iter_mut(Axis(0))
+        .into_par_iter()
+        .zip(files.par_iter())
+        .try_for_each(|(mut slot, p)| {
+            let frame = if extension(p) == "png" {
+                read_png(p)?
             } else {
                 let mut pages = read_tiff_pages(p)?;
                 if pages.len() != 1 {
@@ -664,15 +687,13 @@ fn read_folder_frames(dir: &Path) -> Result<Array3<f32>> {
                         ),
                     ));
                 }
-                Ok(pages.swap_remove(0))
-            }
-        })
-        .collect::<Result<_>>()?;
-    let first = frames[0].dim();
-    for (p, f) in files.iter().zip(&frames) {
-        check_same_size(p, "frame", first, f.dim())?;
-    }
-    stack_frames(dir, frames)
+                pages.swap_remove(0)
+            };
+            check_same_size(p, "frame", first, frame.dim())?;
+            slot.assign(&frame);
+            Ok(())
+        })?;
+    Ok(data)
 }
 
 /// Writes `NAME.npy` (f32, C order), `NAME.json` and, when `truth` is given,

@@ -89,14 +89,36 @@ impl Chart {
         Chart::ALL.map(Chart::name).join(", ")
     }
 
-    /// Renders the chart in scene levels (0..=255), axis order (row, col).
-    pub fn render(self) -> Array2<f64> {
+    /// The chart's own size, `(rows, cols)`.
+    pub fn size(self) -> (usize, usize) {
         match self {
-            Chart::Checker => checker(),
-            Chart::ChirpSquare => chirp(true),
-            Chart::ChirpSmooth => chirp(false),
-            Chart::StepWedge => step_wedge(),
-            Chart::DeadLeaves => dead_leaves(),
+            Chart::Checker => (512, 512),
+            Chart::ChirpSquare | Chart::ChirpSmooth => (100, 256),
+            Chart::StepWedge => (STEP_WEDGE_ROWS, STEP_WEDGE_PATCHES * STEP_WEDGE_CELL),
+            Chart::DeadLeaves => (DEAD_LEAVES_SIZE, DEAD_LEAVES_SIZE),
+        }
+    }
+
+    /// Renders the chart at its own size ([`Chart::size`]) in scene levels
+    /// (0..=255), axis order (row, col).
+    pub fn render(self) -> Array2<f64> {
+        let (rows, cols) = self.size();
+        self.render_at(rows, cols)
+    }
+
+    /// Renders the chart at `rows x cols` (`chart:NAME@ROWSxCOLS`); at its
+    /// own size this is [`Chart::render`]. The checker keeps its 2x2 blocks
+    /// and dead leaves its 1-pixel smallest disk (the largest is half the
+    /// shorter side): more of the same texture. The chirps are stretched
+    /// (the same frequencies across the chart) and the step wedge is
+    /// stretched by nearest neighbour (the same patches, larger).
+    pub fn render_at(self, rows: usize, cols: usize) -> Array2<f64> {
+        match self {
+            Chart::Checker => checker(rows, cols),
+            Chart::ChirpSquare => chirp(true, rows, cols),
+            Chart::ChirpSmooth => chirp(false, rows, cols),
+            Chart::StepWedge => step_wedge(rows, cols),
+            Chart::DeadLeaves => dead_leaves(rows, cols),
         }
     }
 
@@ -132,18 +154,20 @@ impl FromStr for Chart {
 }
 
 /// `main.m`'s `scene2`: 2x2 blocks, 255 where `(row/2 + col/2)` is even.
-fn checker() -> Array2<f64> {
-    Array2::from_shape_fn((512, 512), |(r, c)| {
+fn checker(rows: usize, cols: usize) -> Array2<f64> {
+    Array2::from_shape_fn((rows, cols), |(r, c)| {
         if (r / 2 + c / 2) % 2 == 0 { 255.0 } else { 0.0 }
     })
 }
 
 /// `makePatternREC` (`square`) and `makePatternSMOOTH`, evaluated in the
-/// listing's order of operations: `2*pi*k^1.5/20*j/256` with 1-based `k`, `j`.
-fn chirp(square: bool) -> Array2<f64> {
-    Array2::from_shape_fn((100, 256), |(r, c)| {
-        let k = (r + 1) as f64;
-        let j = (c + 1) as f64;
+/// listing's order of operations: `2*pi*k^1.5/20*j/256` with 1-based `k`, `j`
+/// (at another size, `k` and `j` run over the same range, `k = (row + 1) *
+/// 100 / rows`, `j = (col + 1) * 256 / cols`).
+fn chirp(square: bool, rows: usize, cols: usize) -> Array2<f64> {
+    Array2::from_shape_fn((rows, cols), |(r, c)| {
+        let k = (r + 1) as f64 * 100.0 / rows as f64;
+        let j = (c + 1) as f64 * 256.0 / cols as f64;
         let smooth = 128.0 + 127.0 * (2.0 * PI * k.powf(1.5) / 20.0 * j / 256.0).sin();
         if square {
             // MATLAB's round is half away from zero, like f64::round.
@@ -155,23 +179,23 @@ fn chirp(square: bool) -> Array2<f64> {
 }
 
 /// The step wedge: each 32-column cell holds one patch with a 4-pixel black
-/// gap left and right, 8 black rows above and below.
-fn step_wedge() -> Array2<f64> {
+/// gap left and right, 8 black rows above and below; at another size, the
+/// pixel of the chart at its own size that `(row, col)` falls in.
+fn step_wedge(rows: usize, cols: usize) -> Array2<f64> {
     let levels = Chart::step_wedge_levels();
     let vgap = 8;
-    Array2::from_shape_fn(
-        (STEP_WEDGE_ROWS, STEP_WEDGE_PATCHES * STEP_WEDGE_CELL),
-        |(r, c)| {
-            let within = c % STEP_WEDGE_CELL;
-            let inside_cols = (STEP_WEDGE_GAP..STEP_WEDGE_CELL - STEP_WEDGE_GAP).contains(&within);
-            let inside_rows = (vgap..STEP_WEDGE_ROWS - vgap).contains(&r);
-            if inside_cols && inside_rows {
-                levels[c / STEP_WEDGE_CELL]
-            } else {
-                0.0
-            }
-        },
-    )
+    let (own_rows, own_cols) = Chart::StepWedge.size();
+    Array2::from_shape_fn((rows, cols), |(r, c)| {
+        let (r, c) = (r * own_rows / rows, c * own_cols / cols);
+        let within = c % STEP_WEDGE_CELL;
+        let inside_cols = (STEP_WEDGE_GAP..STEP_WEDGE_CELL - STEP_WEDGE_GAP).contains(&within);
+        let inside_rows = (vgap..STEP_WEDGE_ROWS - vgap).contains(&r);
+        if inside_cols && inside_rows {
+            levels[c / STEP_WEDGE_CELL]
+        } else {
+            0.0
+        }
+    })
 }
 
 /// The dead-leaves model, painted front to back: each new disk lies *behind*
@@ -179,39 +203,41 @@ fn step_wedge() -> Array2<f64> {
 /// when every pixel is covered. This is the exact dead-leaves image (the
 /// first-fallen leaf on top) without simulating the infinite past.
 ///
-/// Radii have density `r^-3` on `[RMIN, RMAX]` (scale invariance), drawn by
-/// inverting the CDF `F(r) = (rmin^-2 - r^-2) / (rmin^-2 - rmax^-2)`; centres are
-/// uniform over the chart widened by `RMAX` on every side so the borders are
-/// as covered as the middle; levels are uniform on `[0, 255]`. A pixel belongs
-/// to a disk when its centre is within the radius.
-fn dead_leaves() -> Array2<f64> {
-    let n = DEAD_LEAVES_SIZE;
-    let mut img = Array2::<f64>::from_elem((n, n), f64::NAN);
-    let mut uncovered = n * n;
+/// Radii have density `r^-3` on `[RMIN, rmax]` (scale invariance; `rmax` is
+/// half the shorter side, [`DEAD_LEAVES_RMAX`] at the chart's own size),
+/// drawn by inverting the CDF `F(r) = (rmin^-2 - r^-2) / (rmin^-2 - rmax^-2)`;
+/// centres are uniform over the chart widened by `rmax` on every side so the
+/// borders are as covered as the middle; levels are uniform on `[0, 255]`. A
+/// pixel belongs to a disk when its centre is within the radius.
+fn dead_leaves(rows: usize, cols: usize) -> Array2<f64> {
+    let mut img = Array2::<f64>::from_elem((rows, cols), f64::NAN);
+    let mut uncovered = rows * cols;
     let mut rng = StdRng::seed_from_u64(DEAD_LEAVES_SEED);
+    let rmax = (rows.min(cols) as f64 / 2.0).max(DEAD_LEAVES_RMIN);
     let a = DEAD_LEAVES_RMIN.powi(-2);
-    let b = DEAD_LEAVES_RMAX.powi(-2);
-    let lo = -DEAD_LEAVES_RMAX;
-    let hi = n as f64 + DEAD_LEAVES_RMAX;
+    let b = rmax.powi(-2);
+    let (lo_r, hi_r) = (-rmax, rows as f64 + rmax);
+    let (lo_c, hi_c) = (-rmax, cols as f64 + rmax);
     while uncovered > 0 {
         let u: f64 = rng.random();
         let radius = (a - u * (a - b)).powf(-0.5);
-        let cy: f64 = rng.random_range(lo..hi);
-        let cx: f64 = rng.random_range(lo..hi);
+        let cy: f64 = rng.random_range(lo_r..hi_r);
+        let cx: f64 = rng.random_range(lo_c..hi_c);
         let level: f64 = rng.random_range(0.0..=255.0);
         let r0 = (cy - radius - 0.5).floor().max(0.0) as usize;
-        let r1 = ((cy + radius - 0.5).ceil().min(n as f64 - 1.0)).max(-1.0);
+        let r1 = ((cy + radius - 0.5).ceil().min(rows as f64 - 1.0)).max(-1.0);
         let c0 = (cx - radius - 0.5).floor().max(0.0) as usize;
-        let c1 = ((cx + radius - 0.5).ceil().min(n as f64 - 1.0)).max(-1.0);
+        let c1 = ((cx + radius - 0.5).ceil().min(cols as f64 - 1.0)).max(-1.0);
         if r1 < 0.0 || c1 < 0.0 {
             continue;
         }
         let (r1, c1) = (r1 as usize, c1 as usize);
         for r in r0..=r1 {
             let dy = r as f64 + 0.5 - cy;
+            let mut row = img.row_mut(r);
             for c in c0..=c1 {
                 let dx = c as f64 + 0.5 - cx;
-                let px = &mut img[[r, c]];
+                let px = &mut row[c];
                 if px.is_nan() && dy * dy + dx * dx <= radius * radius {
                     *px = level;
                     uncovered -= 1;
@@ -291,6 +317,22 @@ mod tests {
             assert_eq!(w[[32, i * 32]], 0.0);
         }
         assert_eq!(w[[0, 16]], 0.0);
+    }
+
+    #[test]
+    fn charts_render_at_any_size() {
+        for c in Chart::ALL {
+            assert_eq!(c.render_at(c.size().0, c.size().1), c.render());
+            for (rows, cols) in [(37, 91), (300, 200)] {
+                let img = c.render_at(rows, cols);
+                assert_eq!(img.dim(), (rows, cols), "{c}");
+                assert!(img.iter().all(|v| (0.0..=255.0).contains(v)), "{c}");
+            }
+        }
+        // more dead leaves, of the same kind
+        let big = Chart::DeadLeaves.render_at(600, 800);
+        let mean = big.mean().unwrap();
+        assert!((60.0..195.0).contains(&mean), "mean level {mean}");
     }
 
     #[test]

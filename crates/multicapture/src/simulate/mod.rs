@@ -326,8 +326,7 @@ fn expose(
         substeps: sensor.substeps,
     };
     let maps = sensor.fpn.draw(window.rows, window.cols)?;
-    let q = sensor::integrate(&exposure, sensor, &maps, progress)?;
-    let dig = sensor::digitize(q, sensor)?;
+    let dig = sensor::read_out(&exposure, sensor, &maps, progress)?;
 
     // Truth: the scene at the first capture's mean pose.
     let mean = motion.mean_per_capture(sensor.substeps);
@@ -336,9 +335,19 @@ fn expose(
         substeps: 1,
         ..exposure
     };
-    let truth = Array2::from_shape_fn((window.rows, window.cols), |(i, j)| {
-        at_mean.level_at(0, i, j) as f32
-    });
+    let mut truth = Array2::<f32>::zeros((window.rows, window.cols));
+    {
+        use rayon::prelude::*;
+        truth
+            .axis_iter_mut(Axis(0))
+            .into_par_iter()
+            .enumerate()
+            .for_each(|(i, mut row)| {
+                for (j, t) in row.iter_mut().enumerate() {
+                    *t = at_mean.level_at(0, i, j) as f32;
+                }
+            });
+    }
     let (truth_motion, motion_field) = match &mean {
         _ if !frames.is_empty() => (
             MotionTruth::SceneFrames {

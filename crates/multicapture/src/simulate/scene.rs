@@ -49,11 +49,46 @@ pub enum SceneSpec {
     /// size, natural order), frame `k` seen during capture `k` (see
     /// [`load_scene_frames`] and [`super::simulate_frames`]).
     Frames(PathBuf),
+    /// A chart or image at another size, `SCENE@ROWSxCOLS`: a chart is
+    /// rendered at that size ([`Chart::render_at`]), an image resampled to
+    /// it ([`resample`]).
+    Sized {
+        /// The chart or image.
+        scene: Box<SceneSpec>,
+        /// Rows of the scene.
+        rows: usize,
+        /// Columns of the scene.
+        cols: usize,
+    },
+}
+
+/// The `ROWSxCOLS` of a `SCENE@ROWSxCOLS`, if `s` ends in one.
+fn split_size(s: &str) -> Option<(&str, usize, usize)> {
+    let (scene, size) = s.rsplit_once('@')?;
+    let (r, c) = size.split_once('x')?;
+    Some((scene, r.parse().ok()?, c.parse().ok()?))
 }
 
 impl SceneSpec {
-    /// Parses `chart:NAME` (see [`Chart`]) or an image path.
+    /// Parses `chart:NAME` (see [`Chart`]) or an image path, either
+    /// optionally followed by `@ROWSxCOLS` for another size (see
+    /// [`SceneSpec::Sized`]; a file whose own name ends so is taken as it is).
     pub fn parse(s: &str) -> Result<Self> {
+        if let Some((scene, rows, cols)) = split_size(s)
+            && !Path::new(s).exists()
+        {
+            if rows == 0 || cols == 0 {
+                return Err(Error::param(
+                    "scene",
+                    format!("{s}: a size of {rows}x{cols}; valid: ROWSxCOLS of at least 1x1"),
+                ));
+            }
+            return Ok(SceneSpec::Sized {
+                scene: Box::new(SceneSpec::parse(scene)?),
+                rows,
+                cols,
+            });
+        }
         if let Some(name) = s.strip_prefix("chart:") {
             Ok(SceneSpec::Chart(name.parse()?))
         } else if s.is_empty() {
@@ -75,6 +110,20 @@ pub fn load_scene(spec: &SceneSpec) -> Result<Array2<f64>> {
     match spec {
         SceneSpec::File(path) => load_image(path),
         SceneSpec::Chart(chart) => Ok(chart.render()),
+        SceneSpec::Sized { scene, rows, cols } => {
+            crate::limits::check_memory(
+                format!("a scene of {rows}x{cols} pixels"),
+                crate::limits::array_bytes(&[*rows, *cols], 2 * std::mem::size_of::<f64>()),
+            )?;
+            match scene.as_ref() {
+                SceneSpec::Chart(chart) => Ok(chart.render_at(*rows, *cols)),
+                SceneSpec::File(path) => Ok(resample(&load_image(path)?, *rows, *cols)),
+                other => Err(Error::param(
+                    "scene",
+                    format!("{other:?}: valid with @ROWSxCOLS: an image or chart:NAME"),
+                )),
+            }
+        }
         SceneSpec::Frames(dir) => Err(Error::param(
             "scene",
             format!(
@@ -367,14 +416,28 @@ pub fn apply_border(scene: &Array2<f64>, window: Window, border: usize) -> Resul
     }))
 }
 
+/// `v.floor()`, to the bit (signed zeros, infinities and NaN included),
+/// inlined: without SSE4.1 the standard library's floor is a call into
+/// libm, a tenth of the simulator's time when it was.
+#[inline]
+fn floor(v: f64) -> f64 {
+    // every f64 of magnitude 2^52 or more is an integer
+    const INTEGRAL: f64 = 4_503_599_627_370_496.0;
+    if !(v.abs() < INTEGRAL) || v == 0.0 {
+        return v.floor();
+    }
+    let t = v as i64 as f64;
+    if t > v { t - 1.0 } else { t }
+}
+
 /// The scene at real coordinates `(y, x)` (0-based pixel indices), bilinear
 /// between pixels, 0 outside the image. Integer coordinates take the pixel
 /// exactly.
 #[inline]
 pub(crate) fn sample_bilinear(scene: &ArrayView2<'_, f64>, y: f64, x: f64) -> f64 {
     let (h, w) = scene.dim();
-    let y0 = y.floor();
-    let x0 = x.floor();
+    let y0 = floor(y);
+    let x0 = floor(x);
     let fy = y - y0;
     let fx = x - x0;
     let at = |r: f64, c: f64| -> f64 {
@@ -401,6 +464,37 @@ pub(crate) fn sample_bilinear(scene: &ArrayView2<'_, f64>, y: f64, x: f64) -> f6
         (1.0 - fx) * at(y0 + 1.0, x0) + fx * at(y0 + 1.0, x0 + 1.0)
     };
     (1.0 - fy) * top + fy * bottom
+}
+
+/// `image` resampled to `rows x cols` (a photograph at a sensor's size,
+/// `IMAGE@ROWSxCOLS`): bilinear between the source pixels at each output
+/// pixel's centre (`y = (i + 0.5) h / rows - 0.5`, clamped to the image), so
+/// enlarging interpolates and shrinking by less than 2x keeps the detail;
+/// shrinking by more aliases, which a box filter would avoid, but scenes
+/// are made at or above the photograph's size.
+pub fn resample(image: &Array2<f64>, rows: usize, cols: usize) -> Array2<f64> {
+    use rayon::prelude::*;
+    let (h, w) = image.dim();
+    let source = |i: usize, n: usize, len: usize| -> (usize, usize, f64) {
+        let y = ((i as f64 + 0.5) * len as f64 / n as f64 - 0.5).clamp(0.0, (len - 1) as f64);
+        let y0 = (y.floor() as usize).min(len - 1);
+        let y1 = (y0 + 1).min(len - 1);
+        (y0, y1, y - y0 as f64)
+    };
+    let xs: Vec<(usize, usize, f64)> = (0..cols).map(|j| source(j, cols, w)).collect();
+    let mut out = Array2::<f64>::zeros((rows, cols));
+    out.axis_iter_mut(ndarray::Axis(0))
+        .into_par_iter()
+        .enumerate()
+        .for_each(|(i, mut row)| {
+            let (y0, y1, fy) = source(i, rows, h);
+            for (o, &(x0, x1, fx)) in row.iter_mut().zip(&xs) {
+                let top = (1.0 - fx) * image[[y0, x0]] + fx * image[[y0, x1]];
+                let bottom = (1.0 - fx) * image[[y1, x0]] + fx * image[[y1, x1]];
+                *o = (1.0 - fy) * top + fy * bottom;
+            }
+        });
+    out
 }
 
 /// What the sensor window sees with the scene at `position` (`(drow, dcol)`,
@@ -442,6 +536,74 @@ mod tests {
             Err(Error::Unknown { what: "chart", .. })
         ));
         assert!(SceneSpec::parse("").is_err());
+        assert_eq!(
+            SceneSpec::parse("chart:dead-leaves@300x400").unwrap(),
+            SceneSpec::Sized {
+                scene: Box::new(SceneSpec::Chart(Chart::DeadLeaves)),
+                rows: 300,
+                cols: 400
+            }
+        );
+        assert_eq!(
+            SceneSpec::parse("a/b.png@30x40").unwrap(),
+            SceneSpec::Sized {
+                scene: Box::new(SceneSpec::File(PathBuf::from("a/b.png"))),
+                rows: 30,
+                cols: 40
+            }
+        );
+        assert!(SceneSpec::parse("chart:checker@0x40").is_err());
+        assert!(SceneSpec::parse("chart:zebra@10x10").is_err());
+        // not a size: a file name with an @ in it
+        assert_eq!(
+            SceneSpec::parse("me@home.png").unwrap(),
+            SceneSpec::File(PathBuf::from("me@home.png"))
+        );
+    }
+
+    #[test]
+    fn inlined_floor_is_f64_floor() {
+        let cases = [
+            0.0,
+            -0.0,
+            0.5,
+            -0.5,
+            1.0,
+            -1.0,
+            2.5,
+            -2.5,
+            1e-300,
+            -1e-300,
+            4503599627370495.5,
+            -4503599627370495.5,
+            4503599627370496.0,
+            1e300,
+            -1e300,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::NAN,
+            12345.999999,
+            -12345.000001,
+        ];
+        for v in cases {
+            assert_eq!(floor(v).to_bits(), v.floor().to_bits(), "{v}");
+        }
+    }
+
+    #[test]
+    fn resample_keeps_a_constant_and_a_ramp() {
+        let img = Array2::from_shape_fn((4, 6), |(_, c)| c as f64 * 10.0);
+        let same = resample(&img, 4, 6);
+        assert_eq!(same, img);
+        let big = resample(&img, 8, 12);
+        assert_eq!(big.dim(), (8, 12));
+        // the ramp stays a ramp (monotone along rows), within the source range
+        for r in big.rows() {
+            assert!(r.windows(2).into_iter().all(|w| w[1] >= w[0]));
+        }
+        assert!(big.iter().all(|&v| (0.0..=50.0).contains(&v)));
+        let flat = Array2::from_elem((3, 3), 7.0);
+        assert!(resample(&flat, 10, 20).iter().all(|&v| v == 7.0));
     }
 
     #[test]

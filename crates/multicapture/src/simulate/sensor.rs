@@ -38,7 +38,9 @@
 //! the shot noise then the read noise. So the bits do not depend on how rayon
 //! spreads the rows over threads.
 
-use ndarray::{Array2, Array3, ArrayView2, Axis};
+#[cfg(test)]
+use ndarray::Array2;
+use ndarray::{Array3, ArrayView2, Axis};
 use rand::rngs::StdRng;
 use rand::{Rng, RngExt, SeedableRng};
 use rand_distr::{Distribution, Poisson, StandardNormal};
@@ -335,6 +337,9 @@ impl Exposure<'_> {
 
 /// Integrates and reads the sensor: the stack in electrons after CDS, shape
 /// `(N + 1, rows, cols)`, frame 0 all zeros. Steps 1 to 5 of the module docs.
+/// The reference that [`read_out`] must match to the bit (it holds the
+/// whole stack in f64, and then [`digitize`] a copy in f32).
+#[cfg(test)]
 pub(crate) fn integrate(
     exp: &Exposure<'_>,
     cfg: &SensorConfig,
@@ -433,6 +438,228 @@ pub(crate) fn integrate(
     Ok(data)
 }
 
+/// What [`read_out`] needs of the sensor for one row, fixed for the stack.
+struct RowModel<'a, 'e> {
+    exp: &'a Exposure<'e>,
+    cfg: &'a SensorConfig,
+    maps: &'a PixelMaps,
+    e_per_level: f64,
+    dark: f64,
+}
+
+impl RowModel<'_, '_> {
+    /// The charges (electrons, after CDS) of every read `1..=N` of sensor
+    /// row `i`: `out[(k - 1) * cols + j]` for read `k`, column `j`; `well`
+    /// and `reset` are scratch of `cols` values. The same arithmetic, and
+    /// the same random streams (one per capture and row), as
+    /// [`integrate`]'s, a row at a time instead of a frame at a time.
+    fn charges(&self, i: usize, out: &mut [f64], well: &mut [f64], reset: &mut [f64]) {
+        let (cfg, exp) = (self.cfg, self.exp);
+        let (n, cols) = (cfg.captures, exp.cols);
+        let sigma = cfg.read_noise_e;
+        let nondestructive = cfg.mode == ReadMode::Nondestructive;
+        let clip = |s: f64| cfg.full_well_e.map_or(s, |fw| s.min(fw));
+        let offset = self.maps.dark_offset_e();
+        let response = self.maps.response();
+        well.fill(0.0);
+        reset.fill(0.0);
+        if cfg.noise && nondestructive {
+            let mut rng = stream(cfg.seed, 0, i);
+            for v in reset.iter_mut() {
+                let z: f64 = rng.sample(StandardNormal);
+                *v = sigma * z;
+            }
+        }
+        if nondestructive && let Some(o) = offset {
+            for (v, &o) in reset.iter_mut().zip(o.row(i)) {
+                *v += f64::from(o);
+            }
+        }
+        for k in 1..=n {
+            let mut rng = cfg.noise.then(|| stream(cfg.seed, k, i));
+            let row = &mut out[(k - 1) * cols..k * cols];
+            for j in 0..cols {
+                let photo = exp.level(k - 1, i, j) * self.e_per_level;
+                let mu = match response {
+                    Some(g) => photo * f64::from(g[[i, j]]) + self.dark,
+                    None => photo + self.dark,
+                };
+                let o = offset.map_or(0.0, |o| f64::from(o[[i, j]]));
+                let (x, v) = match rng.as_mut() {
+                    Some(rng) => {
+                        let x = poisson(rng, mu);
+                        let z: f64 = rng.sample(StandardNormal);
+                        (x, sigma * z)
+                    }
+                    None => (mu, 0.0),
+                };
+                row[j] = if nondestructive {
+                    let s = clip(well[j] + x);
+                    well[j] = s;
+                    if offset.is_some() {
+                        (s + o + v) - reset[j]
+                    } else {
+                        (s + v) - reset[j]
+                    }
+                } else if offset.is_some() {
+                    clip(x) + o + v
+                } else {
+                    clip(x) + v
+                };
+            }
+        }
+    }
+}
+
+/// How [`read_out`] turns a charge (electrons) into the stored value.
+#[derive(Clone, Copy)]
+enum Adc {
+    /// No ADC: the charge as f32.
+    None,
+    /// The paper's automatic gain: `floor(max_code * q / max_q)`.
+    Auto { max_code: f64, max_q: f64 },
+    /// A fixed gain: `floor(q / e_per_dv)` clipped to the codes.
+    Fixed { max_code: f64, e_per_dv: f64 },
+}
+
+impl Adc {
+    #[inline]
+    fn code(self, q: f64) -> f32 {
+        match self {
+            Adc::None => q as f32,
+            Adc::Auto { max_code, max_q } => ((max_code * q) / max_q).floor() as f32,
+            Adc::Fixed { max_code, e_per_dv } => (q / e_per_dv).floor().clamp(0.0, max_code) as f32,
+        }
+    }
+}
+
+/// Integrates, reads and digitizes the sensor (steps 1 to 6 of the module
+/// docs) straight into the stack's f32 frames, rows in parallel, each row's
+/// reads in a scratch of one row per thread: memory is the stack and a few
+/// rows. The same values, to the bit, as [`digitize`] of [`integrate`]
+/// (the same arithmetic on the same random streams, which belong to a
+/// capture and a row, so the order rows are done in does not matter).
+///
+/// The automatic gain needs the largest charge of the stack before any
+/// code: its rows are read twice, once for that maximum and once for the
+/// codes (the same draws both times), instead of holding the stack in f64.
+pub(crate) fn read_out(
+    exp: &Exposure<'_>,
+    cfg: &SensorConfig,
+    maps: &PixelMaps,
+    progress: &dyn Progress,
+) -> Result<Digitized> {
+    let n = cfg.captures;
+    let (rows, cols) = (exp.rows, exp.cols);
+    let e_per_level = cfg.electrons_per_level();
+    let dark = cfg.dark_electrons();
+    let max_level = exp.max_level();
+    let max_response = maps
+        .response()
+        .map_or(1.0, |g| g.iter().fold(1.0f64, |m, &v| m.max(f64::from(v))));
+    let max_mu = max_level * e_per_level * max_response + dark;
+    if max_mu >= Poisson::<f64>::MAX_LAMBDA {
+        return Err(Error::param(
+            "photons-per-level",
+            format!(
+                "a mean of {max_mu:e} electrons per capture is beyond the Poisson sampler's {:e}; lower photons-per-level, qe or dark-current",
+                Poisson::<f64>::MAX_LAMBDA
+            ),
+        ));
+    }
+    let model = RowModel {
+        exp,
+        cfg,
+        maps,
+        e_per_level,
+        dark,
+    };
+    let scratch = || (vec![0.0f64; n * cols], vec![0.0; cols], vec![0.0; cols]);
+    let (adc, units, gain, bits, rounding, clips) = match cfg.adc_bits {
+        None => (
+            Adc::None,
+            Units::Electrons,
+            1.0,
+            None,
+            AdcRounding::Round,
+            true,
+        ),
+        Some(bits) => {
+            let max_code = ((1u64 << bits) - 1) as f64;
+            match cfg.adc_gain {
+                AdcGain::Fixed { e_per_dv } => (
+                    Adc::Fixed { max_code, e_per_dv },
+                    Units::Dv,
+                    e_per_dv,
+                    Some(bits),
+                    AdcRounding::Floor,
+                    true,
+                ),
+                AdcGain::Auto => {
+                    progress.start("simulating", 2 * rows as u64);
+                    // frame 0 (all zeros) is part of the maximum, as in digitize
+                    let max_q = (0..rows)
+                        .into_par_iter()
+                        .map_init(scratch, |(q, well, reset), i| {
+                            model.charges(i, q, well, reset);
+                            progress.inc(1);
+                            q.iter().copied().fold(f64::NEG_INFINITY, f64::max)
+                        })
+                        .collect::<Vec<f64>>()
+                        .into_iter()
+                        .fold(0.0f64, f64::max);
+                    if max_q.is_nan() || max_q <= 0.0 {
+                        return Err(Error::param(
+                            "adc-gain",
+                            format!(
+                                "auto gain needs some positive charge, but the largest read is {max_q} electrons (a black scene without noise?); valid: a fixed gain in electrons per DV, or --no-adc"
+                            ),
+                        ));
+                    }
+                    (
+                        Adc::Auto { max_code, max_q },
+                        Units::Dv,
+                        max_q / max_code,
+                        Some(bits),
+                        AdcRounding::Floor,
+                        false,
+                    )
+                }
+            }
+        }
+    };
+    let mut data = Array3::<f32>::zeros((n + 1, rows, cols));
+    if !matches!(adc, Adc::Auto { .. }) {
+        progress.start("simulating", rows as u64);
+    }
+    {
+        // frames 1..=N, one row of each at a time
+        let mut reads = data.slice_mut(ndarray::s![1.., .., ..]);
+        reads
+            .axis_iter_mut(Axis(1))
+            .into_par_iter()
+            .enumerate()
+            .for_each_init(scratch, |(q, well, reset), (i, mut out)| {
+                model.charges(i, q, well, reset);
+                for (mut read, charges) in out.axis_iter_mut(Axis(0)).zip(q.chunks_exact(cols)) {
+                    for (o, &c) in read.iter_mut().zip(charges) {
+                        *o = adc.code(c);
+                    }
+                }
+                progress.inc(1);
+            });
+    }
+    progress.finish();
+    Ok(Digitized {
+        data,
+        units,
+        gain_e_per_dv: gain,
+        adc_bits: bits,
+        rounding,
+        clips,
+    })
+}
+
 /// The digitized stack and how it was digitized.
 pub(crate) struct Digitized {
     pub data: Array3<f32>,
@@ -443,7 +670,9 @@ pub(crate) struct Digitized {
     pub clips: bool,
 }
 
-/// Step 6: the ADC (or none), see [`AdcGain`].
+/// Step 6: the ADC (or none), see [`AdcGain`]; the reference for
+/// [`read_out`], which digitizes each row as it is read.
+#[cfg(test)]
 pub(crate) fn digitize(q: Array3<f64>, cfg: &SensorConfig) -> Result<Digitized> {
     let Some(bits) = cfg.adc_bits else {
         return Ok(Digitized {
@@ -489,6 +718,100 @@ pub(crate) fn digitize(q: Array3<f64>, cfg: &SensorConfig) -> Result<Digitized> 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The row-at-a-time read-out gives the stack of the frame-at-a-time
+    /// reference (integrate, then digitize), to the bit, for every ADC,
+    /// read mode, motion kind and pixel map, on any number of threads.
+    #[test]
+    fn read_out_matches_integrate_then_digitize_to_the_bit() {
+        use crate::progress::NoProgress;
+        use crate::simulate::motion::SampledMotion;
+        let scene = Array2::from_shape_fn((40, 50), |(r, c)| ((r * 7 + c * 13) % 97) as f64 * 2.5);
+        let motions = [
+            SampledMotion::Global(
+                (0..12)
+                    .map(|s| [0.3 * s as f64, -0.45 * s as f64])
+                    .collect(),
+            ),
+            SampledMotion::Rotation((0..12).map(|s| 0.01 * s as f64).collect()),
+        ];
+        let maps = FixedPatternConfig {
+            prnu_pct: 2.0,
+            dsnu_e: 3.0,
+            seed: 5,
+        }
+        .draw(20, 30)
+        .unwrap();
+        let mut case = 0;
+        for motion in &motions {
+            for (adc_bits, adc_gain) in [
+                (Some(8), AdcGain::Auto),
+                (Some(12), AdcGain::Fixed { e_per_dv: 3.7 }),
+                (None, AdcGain::Auto),
+            ] {
+                for mode in [ReadMode::Nondestructive, ReadMode::Destructive] {
+                    for (noise, full_well_e) in [(true, None), (true, Some(900.0)), (false, None)] {
+                        for with_maps in [false, true] {
+                            case += 1;
+                            let cfg = SensorConfig {
+                                captures: 6,
+                                substeps: 2,
+                                adc_bits,
+                                adc_gain,
+                                mode,
+                                noise,
+                                full_well_e,
+                                dark_current_e_per_s: 40.0,
+                                seed: case,
+                                ..SensorConfig::default()
+                            };
+                            let m = if with_maps {
+                                maps.clone()
+                            } else {
+                                PixelMaps::none()
+                            };
+                            let exp = Exposure {
+                                scene: scene.view(),
+                                frames: &[],
+                                origin: [5.0, 7.0],
+                                rows: 20,
+                                cols: 30,
+                                motion,
+                                substeps: 2,
+                            };
+                            let want =
+                                digitize(integrate(&exp, &cfg, &m, &NoProgress).unwrap(), &cfg)
+                                    .unwrap();
+                            for threads in [1, 3] {
+                                let pool = rayon::ThreadPoolBuilder::new()
+                                    .num_threads(threads)
+                                    .build()
+                                    .unwrap();
+                                let got = pool
+                                    .install(|| read_out(&exp, &cfg, &m, &NoProgress))
+                                    .unwrap();
+                                let bits = |a: &Array3<f32>| {
+                                    a.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+                                };
+                                assert!(
+                                    bits(&got.data) == bits(&want.data),
+                                    "case {case}, {threads} threads"
+                                );
+                                assert_eq!(
+                                    got.gain_e_per_dv.to_bits(),
+                                    want.gain_e_per_dv.to_bits()
+                                );
+                                assert_eq!(
+                                    (got.units, got.adc_bits, got.rounding, got.clips),
+                                    (want.units, want.adc_bits, want.rounding, want.clips)
+                                );
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
 
     #[test]
     fn poisson_lambda_zero_is_zero_and_small_lambda_is_unbiased() {

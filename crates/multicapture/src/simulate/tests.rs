@@ -673,7 +673,7 @@ fn bad_scenes_and_configs_are_errors() {
 }
 
 #[test]
-fn progress_counts_captures() {
+fn progress_counts_rows() {
     struct Count(AtomicU64, AtomicU64);
     impl Progress for Count {
         fn start(&self, what: &str, total: u64) {
@@ -699,8 +699,9 @@ fn progress_counts_captures() {
         &c,
     )
     .unwrap();
-    assert_eq!(c.0.load(Ordering::SeqCst), 7);
-    assert_eq!(c.1.load(Ordering::SeqCst), 7);
+    // rows, read twice with the automatic gain (for the maximum, then the codes)
+    assert_eq!(c.0.load(Ordering::SeqCst), 16);
+    assert_eq!(c.1.load(Ordering::SeqCst), 16);
 }
 
 fn quiet_electrons(captures: usize) -> SensorConfig {
