@@ -38,7 +38,7 @@ fn assert_each_flag_explained(sub: &str, text: &str) {
 
 #[test]
 fn every_subcommand_has_help_with_units() {
-    let cases: [(&str, &[&str], &[&str]); 4] = [
+    let cases: [(&str, &[&str], &[&str]); 5] = [
         (
             "simulate",
             &[

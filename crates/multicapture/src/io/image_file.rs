@@ -264,6 +264,9 @@ fn shape_text(shape: &[usize]) -> String {
     )
 }
 
+/// A check of a block of values: the index of the first bad one, if any.
+pub(crate) type BlockCheck = dyn Fn(&[f32]) -> Option<usize> + Sync;
+
 /// Elements per block that [`read_npy_values`] reads, converts and checks
 /// while it is in the core's cache (256 KiB of f32).
 const NPY_BLOCK: usize = 1 << 16;
@@ -300,7 +303,7 @@ fn read_exact_at(file: &File, mut buf: &mut [u8], mut offset: u64) -> std::io::R
 fn read_npy_values(
     path: &Path,
     npy: NpyFile,
-    check: Option<&(dyn Fn(&[f32]) -> Option<usize> + Sync)>,
+    check: Option<&BlockCheck>,
 ) -> Result<(ArrayD<f32>, Option<usize>)> {
     use ndarray::ShapeBuilder;
     use rayon::prelude::*;
@@ -377,7 +380,7 @@ pub fn read_npy_f32_dim<D: Dimension>(path: &Path, what: &str) -> Result<ndarray
 pub(crate) fn read_npy_checked<D: Dimension>(
     path: &Path,
     what: &str,
-    check: Option<&(dyn Fn(&[f32]) -> Option<usize> + Sync)>,
+    check: Option<&BlockCheck>,
 ) -> Result<(ndarray::Array<f32, D>, Option<usize>)> {
     let npy = open_npy(path)?;
     if D::NDIM.is_some_and(|n| n != npy.shape.len()) {

@@ -292,7 +292,7 @@ fn read_stack_as(path: &Path, meta: Option<&Path>, uncalibrated: bool) -> Result
         Some(bad) => CaptureStack::values_prechecked(data.into(), meta).and_then(|s| match bad {
             Some(idx) => {
                 let check = ValueCheck::new(s.meta());
-                Err(check.error(s.meta(), idx, s.data()[idx]))
+                Err(check.error(s.meta(), idx.into(), s.data()[idx]))
             }
             None => Ok(s),
         }),
@@ -537,16 +537,13 @@ pub fn parse_sidecar_partial(path: &Path, text: &str) -> Result<(StackMeta, Vec<
 /// The frames of a `.npy` stack, each value checked for `meta` as it is
 /// read ([`ValueCheck`]): the array and the (frame, row, col) of the first
 /// bad value, if any.
-fn read_npy_frames(
-    path: &Path,
-    meta: &StackMeta,
-) -> Result<(Array3<f32>, Option<(usize, usize, usize)>)> {
+fn read_npy_frames(path: &Path, meta: &StackMeta) -> Result<(Array3<f32>, Option<[usize; 3]>)> {
     let check = ValueCheck::new(meta);
-    let first_bad = |values: &[f32]| check.first_bad(values);
+    let first_bad = move |values: &[f32]| check.first_bad(values);
     let (data, bad) =
         read_npy_checked::<ndarray::Ix3>(path, "(N+1, rows, cols)", Some(&first_bad))?;
     let dim = data.dim();
-    Ok((data, bad.map(|flat| unflatten(flat, dim))))
+    Ok((data, bad.map(|flat| unflatten(flat, dim).into())))
 }
 
 fn stage_npy<S, D>(path: &Path, array: &ndarray::ArrayBase<S, D>) -> Result<StagedFile>

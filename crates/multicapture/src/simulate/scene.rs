@@ -423,7 +423,7 @@ pub fn apply_border(scene: &Array2<f64>, window: Window, border: usize) -> Resul
 fn floor(v: f64) -> f64 {
     // every f64 of magnitude 2^52 or more is an integer
     const INTEGRAL: f64 = 4_503_599_627_370_496.0;
-    if !(v.abs() < INTEGRAL) || v == 0.0 {
+    if v.is_nan() || v.abs() >= INTEGRAL || v == 0.0 {
         return v.floor();
     }
     let t = v as i64 as f64;
