@@ -585,7 +585,7 @@ impl<'o> Setup<'o> {
         };
         setup.first_group = first_group;
         setup.first_stride = first_stride;
-        setup.tracked_stride = tracked_start_stride(first_crb, first_stride);
+        setup.tracked_stride = tracked_start_stride(first_crb, first_stride, (rows, cols));
         setup
     }
 
@@ -618,7 +618,7 @@ impl<'o> Setup<'o> {
             .map(|g| (g, crb(g)))
             .find(|&(_, b)| b <= opts.target_global_px)
             .map_or((max_g, 1, f64::INFINITY), |(g, b)| {
-                (g, fit_stride(b, opts.target_global_px), b)
+                (g, fit_stride(b, opts.target_global_px, (rows, cols)), b)
             })
     }
 }
@@ -1655,23 +1655,58 @@ fn second_pixel_captures(
 }
 
 /// The largest raster stride of the pixels a global registration uses
-/// (every `k`-th pixel in raster order; see [`RegSettings::pixel_stride`]).
+/// (every `k`-th pixel in raster order; see [`RegSettings::pixel_stride`])
+/// on images of up to [`MIN_FIT_SAMPLES`]` * MAX_FIT_STRIDE` pixels.
 const MAX_FIT_STRIDE: usize = 16;
 
+/// The fewest pixels a global registration's lattice keeps however far
+/// beyond the precision target the image's information reaches: the
+/// stride's cap grows with the image past [`MAX_FIT_STRIDE`] so that the
+/// fit's cost stops growing with the pixel count (a 12-megapixel frame
+/// fits on the lattice a megapixel one does), and the robust fit still has
+/// tens of thousands of points.
+const MIN_FIT_SAMPLES: usize = 65_536;
+
+/// The largest stride allowed on an image of `pixels` pixels: `max_stride`,
+/// or more where that would keep over `min_samples` pixels.
+fn stride_cap(max_stride: usize, min_samples: usize, pixels: usize) -> usize {
+    max_stride.max(pixels / min_samples)
+}
+
 /// The raster stride `k` of the pixels used by a group's registrations when
-/// all pixels would give the translation bound `crb_px` against a target of
-/// `target_px`: the information of a fixed lattice subsample falls as `1 / k`,
-/// so every `k`-th pixel gives `crb sqrt(k)`; `k` is the largest stride that
-/// keeps that within `target / sqrt(2)` (data beyond the precision target
-/// buys nothing but cost). The lattice does not depend on the data, so the
-/// fit stays unbiased and its information (for the Wald tests) is that of
-/// the pixels used.
-fn fit_stride(crb_px: f64, target_px: f64) -> usize {
+/// all pixels of a `rows x cols` image would give the translation bound
+/// `crb_px` against a target of `target_px`: the information of a fixed
+/// lattice subsample falls as `1 / k`, so every `k`-th pixel gives `crb
+/// sqrt(k)`; `k` is the largest stride that keeps that within `target /
+/// sqrt(2)` (data beyond the precision target buys nothing but cost), at
+/// most [`stride_cap`]. The lattice does not depend on the data, so the fit
+/// stays unbiased and its information (for the Wald tests) is that of the
+/// pixels used. Past [`MAX_FIT_STRIDE`] the stride is also made prime to
+/// the column count ([`spread_stride`]).
+fn fit_stride(crb_px: f64, target_px: f64, (rows, cols): (usize, usize)) -> usize {
     if !(crb_px > 0.0 && crb_px.is_finite()) {
         return 1;
     }
+    let cap = stride_cap(MAX_FIT_STRIDE, MIN_FIT_SAMPLES, rows * cols);
     let k = 0.5 * (target_px / crb_px).powi(2);
-    (k.floor() as usize).clamp(1, MAX_FIT_STRIDE)
+    spread_stride((k.floor() as usize).clamp(1, cap), MAX_FIT_STRIDE, cols)
+}
+
+/// `k`, or where it exceeds `up_to`, the largest stride at most `k` (and
+/// above `up_to`) that shares no factor with `cols`: every `k`-th pixel in
+/// raster order then visits every column, not `cols / gcd(k, cols)` of them
+/// (a stride of 200 on 4000 columns would sample 20 columns only).
+fn spread_stride(k: usize, up_to: usize, cols: usize) -> usize {
+    if k <= up_to {
+        return k;
+    }
+    fn gcd(a: usize, b: usize) -> usize {
+        if b == 0 { a } else { gcd(b, a % b) }
+    }
+    (up_to + 1..=k)
+        .rev()
+        .find(|&s| gcd(s, cols) == 1)
+        .unwrap_or(up_to)
 }
 
 /// The local stage's groups: [`make_groups`], each after the first starting
@@ -1997,8 +2032,13 @@ const SAME_BASIN_PX: f64 = 0.25;
 /// that is ample; the refinement passes then fit to the precision target.
 const TRACKED_START_TARGET_PX: f64 = 0.05;
 
-/// The sparsest lattice stride of the tracked start's registrations.
+/// The sparsest lattice stride of the tracked start's registrations on
+/// images of up to [`MIN_TRACKED_SAMPLES`]` * MAX_TRACKED_STRIDE` pixels.
 const MAX_TRACKED_STRIDE: usize = 64;
+
+/// The fewest pixels the tracked start's lattice keeps (as
+/// [`MIN_FIT_SAMPLES`] for the fits).
+const MIN_TRACKED_SAMPLES: usize = 16_384;
 
 /// The lattice stride of the tracked start's registrations for groups
 /// whose translation bound over all pixels is `crb_px` and whose fits use
@@ -2006,12 +2046,14 @@ const MAX_TRACKED_STRIDE: usize = 64;
 /// within [`TRACKED_START_TARGET_PX`]` / sqrt(2)`, never denser than
 /// `stride` (the group-to-group registrations were a third of the motion
 /// stage's time on a 256x256x16 stack at the fits' own stride).
-fn tracked_start_stride(crb_px: f64, stride: usize) -> usize {
+fn tracked_start_stride(crb_px: f64, stride: usize, (rows, cols): (usize, usize)) -> usize {
     if !(crb_px > 0.0 && crb_px.is_finite()) {
         return stride;
     }
+    let cap = stride_cap(MAX_TRACKED_STRIDE, MIN_TRACKED_SAMPLES, rows * cols);
     let k = 0.5 * (TRACKED_START_TARGET_PX / crb_px).powi(2);
-    (k.floor() as usize).clamp(stride, MAX_TRACKED_STRIDE.max(stride))
+    let k = (k.floor() as usize).clamp(stride, cap.max(stride));
+    spread_stride(k, MAX_TRACKED_STRIDE.max(stride), cols)
 }
 
 /// The robust (Huber) loss of one group mean `img` against `template` seen

@@ -958,13 +958,38 @@ fn warps_referred_to_capture_1_put_capture_1_at_the_identity() {
 #[test]
 fn tracked_start_lattice_is_as_sparse_as_its_basin_allows() {
     // a bound of 0.005 px over all pixels: 0.5 (0.05 / 0.005)^2 = 50
-    assert_eq!(super::tracked_start_stride(0.005, 4), 50);
+    assert_eq!(super::tracked_start_stride(0.005, 4, (256, 256)), 50);
     // never denser than the fits' own lattice, never sparser than the cap
-    assert_eq!(super::tracked_start_stride(0.04, 4), 4);
-    assert_eq!(super::tracked_start_stride(1e-4, 4), 64);
+    assert_eq!(super::tracked_start_stride(0.04, 4, (256, 256)), 4);
+    assert_eq!(super::tracked_start_stride(1e-4, 4, (256, 256)), 64);
     // no bound (the target was not met): the fits' own lattice
-    assert_eq!(super::tracked_start_stride(f64::INFINITY, 1), 1);
-    assert_eq!(super::tracked_start_stride(0.0, 3), 3);
+    assert_eq!(super::tracked_start_stride(f64::INFINITY, 1, (256, 256)), 1);
+    assert_eq!(super::tracked_start_stride(0.0, 3, (256, 256)), 3);
+    // a 12-megapixel frame: the cap grows to keep 16384 pixels, and the
+    // stride visits every column (none shares a factor with 4000)
+    let k = super::tracked_start_stride(1e-5, 4, (3000, 4000));
+    assert!(k <= 12_000_000 / 16_384 && k > 700, "{k}");
+    assert_eq!(gcd(k, 4000), 1);
+}
+
+fn gcd(a: usize, b: usize) -> usize {
+    if b == 0 { a } else { gcd(b, a % b) }
+}
+
+#[test]
+fn fit_lattice_keeps_the_precision_target_and_its_samples() {
+    // 0.5 (0.02 / 0.002)^2 = 50, capped at 16 up to a megapixel
+    assert_eq!(super::fit_stride(0.002, 0.02, (256, 256)), 16);
+    assert_eq!(super::fit_stride(0.002, 0.02, (1024, 1024)), 16);
+    assert_eq!(super::fit_stride(0.01, 0.02, (1024, 1024)), 2);
+    // beyond, the cap keeps 65536 pixels; a stride prime to the columns
+    for (rows, cols) in [(3000, 4000), (4000, 6000), (2048, 2048)] {
+        let k = super::fit_stride(1e-5, 0.02, (rows, cols));
+        assert!(k > 16 && rows * cols / k >= 65_536, "{rows}x{cols}: {k}");
+        assert_eq!(gcd(k, cols), 1, "{rows}x{cols}: {k}");
+        // where the bound needs a dense lattice, it keeps it
+        assert_eq!(super::fit_stride(0.01, 0.02, (rows, cols)), 2);
+    }
 }
 
 #[test]
