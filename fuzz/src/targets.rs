@@ -399,6 +399,7 @@ fn small_meta(p: &[u8], captures: usize) -> multicapture::StackMeta {
             border_px: (b(14) % 2 == 0).then_some(usize::from(b(15) % 3)),
             gain_e_per_dv: None,
             read_noise_e: None,
+            colour: None,
         });
     }
     m

@@ -70,6 +70,7 @@ pub fn stack_files(npy: &Path) -> Vec<PathBuf> {
         npy.to_path_buf(),
         stem.with_extension("json"),
         PathBuf::from(format!("{}.truth.npy", stem.display())),
+        PathBuf::from(format!("{}.truth_rgb.npy", stem.display())),
         PathBuf::from(format!("{}.motion.npy", stem.display())),
         PathBuf::from(format!("{}.prnu.npy", stem.display())),
         PathBuf::from(format!("{}.dsnu.npy", stem.display())),

@@ -23,6 +23,8 @@
 //! - [`estimate`]: photocurrent estimators (section II.2);
 //! - [`pipeline`]: the motion stage and the estimator together, what
 //!   `multicapture reconstruct` runs;
+//! - [`colour`]: Bayer mosaic stacks: motion on the binned luminance, each
+//!   channel along the tracks, demosaic on the estimates;
 //! - [`calibrate`]: gain, read noise, dark current and full well from the
 //!   stacks themselves (EMVA 1288 photon transfer);
 //! - [`metrics`]: image-quality measures against ground truth (section III);
@@ -35,6 +37,7 @@
 #![deny(missing_docs)]
 
 pub mod calibrate;
+pub mod colour;
 pub mod error;
 pub mod estimate;
 pub mod io;

@@ -55,7 +55,7 @@ pub struct ImageMetrics {
 }
 
 /// Serializes a non-finite `f64` as `null` and reads `null` as `+inf`.
-mod inf_as_null {
+pub(crate) mod inf_as_null {
     use serde::{Deserialize, Deserializer, Serializer};
 
     pub fn serialize<S: Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
@@ -569,6 +569,7 @@ mod tests {
             border_px: None,
             gain_e_per_dv: None,
             read_noise_e: None,
+            colour: None,
         });
         m
     }

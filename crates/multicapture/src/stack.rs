@@ -142,6 +142,10 @@ pub struct Truth {
     /// may differ.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub read_noise_e: Option<f64>,
+    /// A colour (mosaic) stack's truth: the RGB scene and each channel's
+    /// electrons per level ([`crate::colour`]); `image` is then its luma.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub colour: Option<crate::colour::ColourTruth>,
 }
 
 fn default_true() -> bool {
@@ -213,6 +217,11 @@ pub struct StackMeta {
     /// when it filled in this sidecar's numbers.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub calibration: Option<crate::calibrate::CalibrationSummary>,
+    /// The colour filter array over the pixels (`"RGGB"`, `"BGGR"`,
+    /// `"GRBG"`, `"GBRG"`), absent for a monochrome sensor: each pixel then
+    /// measures one channel ([`crate::colour`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cfa: Option<crate::colour::Cfa>,
     /// Ground truth, for simulated stacks.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub truth: Option<Truth>,
@@ -238,6 +247,7 @@ impl StackMeta {
             dark_current_e_per_s: 0.0,
             pixel_maps: None,
             calibration: None,
+            cfa: None,
             truth: None,
         }
     }
@@ -329,6 +339,20 @@ impl StackMeta {
                 MAX_ELECTRONS,
                 &format!("> 0, {electrons}"),
             )?;
+            for &e in t
+                .colour
+                .iter()
+                .flat_map(|c| &c.electrons_per_level_per_capture)
+            {
+                in_range(
+                    "truth.colour.electrons_per_level_per_capture",
+                    e,
+                    0.0,
+                    true,
+                    MAX_ELECTRONS,
+                    &format!("> 0, {electrons}"),
+                )?;
+            }
         }
         Ok(())
     }
@@ -1068,6 +1092,7 @@ mod tests {
             border_px: None,
             gain_e_per_dv: None,
             read_noise_e: None,
+            colour: None,
         });
         let mut v = serde_json::to_value(&m).unwrap();
         v["truth"]["border"] = serde_json::json!(3);

@@ -30,6 +30,12 @@ pub fn run(args: Args) -> Result<()> {
     )?;
     writeln!(out, "metadata:")?;
     writeln!(out, "{}", serde_json::to_string_pretty(stack.meta())?)?;
+    if let Some(cfa) = stack.meta().cfa {
+        writeln!(
+            out,
+            "colour filter array: {cfa} (a Bayer mosaic: reconstruct gives linear RGB)"
+        )?;
+    }
     if let Some(t) = &loaded.truth {
         let (tr, tc) = t.dim();
         writeln!(out, "truth image: {tr}x{tc}")?;

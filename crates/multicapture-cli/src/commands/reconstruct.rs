@@ -3,6 +3,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, anyhow, bail};
+use multicapture::colour;
 use multicapture::io::image_file;
 use multicapture::pipeline::{self, EstimatorKind, MotionMethod, ReconstructOptions};
 
@@ -40,7 +41,10 @@ pub struct Args {
     /// Output image, by extension: .exr or .tif (f32), .npy (f32), .png
     /// (16-bit, clipped). DV at the full exposure N*tau; may exceed the ADC
     /// range. .fits: the rate (DN/s) and its variance (SCI and VAR
-    /// extensions), every integration of an up-the-ramp input.
+    /// extensions), every integration of an up-the-ramp input. A colour
+    /// stack (its sidecar names a cfa) gives linear camera RGB: .exr
+    /// (channels R, G, B), .tif (3 f32 samples), .npy (rows, cols, 3), .png
+    /// (an 8-bit sRGB preview); --variance is then (rows, cols, 3).
     #[arg(long, value_name = "IMAGE", required_unless_present = "out_dir")]
     pub out: Option<PathBuf>,
     /// Batch mode: reconstruct every stack given into DIR/NAME.EXT (EXT
@@ -263,12 +267,39 @@ pub fn run_one(
         );
     }
     let progress = TerminalProgress::new(quiet);
-    let out = pipeline::reconstruct(
-        &loaded.stack,
-        loaded.motion_field.as_ref().map(|f| f.view()),
-        opts,
-        &progress,
-    )?;
+    let truth_field = loaded.motion_field.as_ref().map(|f| f.view());
+    // a mosaic stack (its sidecar names a CFA) is reconstructed in colour
+    let colour = match loaded.stack.meta().cfa {
+        Some(cfa) => {
+            if is_fits(&job.out) {
+                bail!(
+                    "--out {}: a colour ({cfa}) stack gives an RGB image: .exr, .tif, .npy (rows, cols, 3) or a .png preview",
+                    job.out.display()
+                );
+            }
+            Some(colour::reconstruct_colour(
+                &loaded.stack,
+                truth_field,
+                opts,
+                &progress,
+            )?)
+        }
+        None => None,
+    };
+    let plain = match colour {
+        Some(_) => None,
+        None => Some(pipeline::reconstruct(
+            &loaded.stack,
+            truth_field,
+            opts,
+            &progress,
+        )?),
+    };
+    let out = match (&colour, &plain) {
+        (Some(c), _) => &c.mosaic,
+        (None, Some(p)) => p,
+        (None, None) => unreachable!("one of the two ran"),
+    };
     let rec = &out.reconstruction;
     let blind = rec.kept_reads.iter().filter(|&&k| k == 0).count();
     if blind == rec.kept_reads.len() {
@@ -347,7 +378,7 @@ pub fn run_one(
         what: &what,
     };
     let write_started = std::time::Instant::now();
-    let written = write_outputs(job, &out, &fits);
+    let written = write_outputs(job, out, &fits, colour.as_ref());
     if written.is_err() {
         for p in &outputs {
             let _ = std::fs::remove_file(staging_path(p));
@@ -435,8 +466,16 @@ fn is_fits(p: &Path) -> bool {
         .is_some_and(|e| e.eq_ignore_ascii_case("fits"))
 }
 
-fn write_outputs(job: &Job, out: &pipeline::ReconstructOutput, fits: &FitsOut) -> Result<()> {
+fn write_outputs(
+    job: &Job,
+    out: &pipeline::ReconstructOutput,
+    fits: &FitsOut,
+    colour: Option<&colour::ColourReconstruction>,
+) -> Result<()> {
     let rec = &out.reconstruction;
+    if let Some(c) = colour {
+        return write_colour_outputs(job, out, fits.meta, c);
+    }
     if is_fits(&job.out) {
         let mut recs = vec![rec];
         recs.extend(fits.others.iter().map(|o| &o.reconstruction));
@@ -463,6 +502,42 @@ fn write_outputs(job: &Job, out: &pipeline::ReconstructOutput, fits: &FitsOut) -
     }
     if let Some(t) = &job.preview {
         stage(t, |p| image_file::write_preview(p, &rec.image_dv, None))?;
+    }
+    Ok(())
+}
+
+/// [`write_outputs`] for a colour stack: the RGB image, its variance
+/// `(rows, cols, 3)` and an sRGB preview white-balanced by the sidecar's
+/// channel responses; the other diagnostics are the mosaic's (each pixel's
+/// own channel).
+fn write_colour_outputs(
+    job: &Job,
+    out: &pipeline::ReconstructOutput,
+    meta: &multicapture::StackMeta,
+    c: &colour::ColourReconstruction,
+) -> Result<()> {
+    let rec = &out.reconstruction;
+    stage(&job.out, |p| colour::image::write_rgb(p, c.rgb_dv.view()))?;
+    if let (Some(t), Some(v)) = (&job.variance, &c.variance_dv2) {
+        stage(t, |p| image_file::write_npy_f32(p, v))?;
+    }
+    if let (Some(t), Some(x)) = (&job.chi2, &rec.chi2) {
+        stage(t, |p| image_file::write_npy_f32(p, x))?;
+    }
+    if let Some(t) = &job.kept {
+        stage(t, |p| image_file::write_npy_u16(p, &rec.kept_reads))?;
+    }
+    if let (Some(t), Some(d)) = (&job.motion_field, &out.displacement) {
+        stage(t, |p| image_file::write_npy_f32(p, d))?;
+    }
+    if let (Some(t), Some(x)) = (&job.choice, &out.choice) {
+        stage(t, |p| image_file::write_npy_u8(p, &x.candidate))?;
+    }
+    if let Some(t) = &job.preview {
+        let balance = colour::image::preview_balance(meta);
+        stage(t, |p| {
+            colour::image::write_rgb_preview(p, c.rgb_dv.view(), balance)
+        })?;
     }
     Ok(())
 }

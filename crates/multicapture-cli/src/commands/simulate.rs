@@ -177,6 +177,20 @@ pub struct Args {
     /// NAME.truth.npy.
     #[arg(long, value_name = "NAME.npy|NAME.fits")]
     pub out: PathBuf,
+    /// A colour sensor: the Bayer pattern over the pixels (RGGB, BGGR,
+    /// GRBG, GBRG). The scene is then taken in colour (PNG/JPEG RGB, gray
+    /// replicated, or chart:colour-checker, the built-in ColorChecker on a
+    /// dead-leaves texture); each pixel sees its channel with that
+    /// channel's --qe-rgb. Writes the mosaic stack with "cfa" in its
+    /// sidecar, the RGB truth NAME.truth_rgb.npy (rows, cols, 3) and its
+    /// luma as NAME.truth.npy.
+    #[arg(long, value_name = "PATTERN")]
+    pub cfa: Option<String>,
+    /// With --cfa: the quantum efficiency of the R, G and B pixels
+    /// (electrons per photon, each in (0, 1]); --qe is then the reference
+    /// of the luma truth.
+    #[arg(long, value_name = "R,G,B", value_delimiter = ',', num_args = 3, requires = "cfa", default_values_t = multicapture::colour::DEFAULT_QE_RGB)]
+    pub qe_rgb: Vec<f64>,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -214,11 +228,14 @@ pub fn run(args: Args) -> Result<()> {
             }
             SceneSpec::Frames(dir.clone())
         }
+        // a colour scene is read by simulate_colour (it knows chart:colour-checker)
+        (Some(s), None) if args.cfa.is_some() => SceneSpec::File(PathBuf::from(s)),
         (Some(s), None) => SceneSpec::parse(s)?,
         (None, None) => bail!("give --scene or --scene-frames"),
     };
     let mut inputs = Vec::new();
     match &scene {
+        SceneSpec::File(p) if p.to_string_lossy().starts_with("chart:") => {}
         SceneSpec::File(p) => inputs.push(p.clone()),
         SceneSpec::Sized { scene, .. } => {
             if let SceneSpec::File(p) = scene.as_ref() {
@@ -273,7 +290,10 @@ pub fn run(args: Args) -> Result<()> {
         sensor,
     };
     let progress = TerminalProgress::new(args.quiet);
-    let mut sim = simulate(&cfg, &progress)?;
+    let mut sim = match &args.cfa {
+        Some(pattern) => simulate_colour(&args, &cfg, pattern, &progress)?,
+        None => simulate(&cfg, &progress)?,
+    };
     if args.withhold.contains(&Withheld::Maps) {
         sim.stack = sim.stack.without_maps();
     }
@@ -291,6 +311,13 @@ pub fn run(args: Args) -> Result<()> {
         if !withheld.is_empty() {
             t.gain_e_per_dv = Some(sim.stack.meta().gain_e_per_dv);
             t.read_noise_e = Some(sim.stack.meta().read_noise_e);
+        }
+    }
+    if let (Some(rgb), Some(t)) = (&sim.truth_rgb, meta.truth.as_mut()) {
+        // written first: the sidecar then names a file that is there
+        let name = multicapture::colour::image::write_truth_rgb(&args.out, rgb)?;
+        if let Some(c) = t.colour.as_mut() {
+            c.image = name;
         }
     }
     let mut stack = sim.stack;
@@ -312,4 +339,41 @@ pub fn run(args: Args) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// `simulate --cfa`: the scene in colour through a Bayer mosaic.
+fn simulate_colour(
+    args: &Args,
+    cfg: &SimConfig,
+    pattern: &str,
+    progress: &TerminalProgress,
+) -> Result<multicapture::simulate::Simulation> {
+    use multicapture::colour;
+    let cfa: colour::Cfa = pattern.parse()?;
+    let Some(spec) = &args.scene else {
+        bail!("--cfa takes a --scene (an RGB image or chart:colour-checker), not --scene-frames");
+    };
+    let channels = colour::chart::load_scene_rgb(spec)?;
+    let (h, w) = channels[0].dim();
+    let window = cfg.window.unwrap_or(Window::whole(h, w));
+    let motion = multicapture::simulate::sample_motion(
+        &cfg.motion,
+        cfg.sensor.captures,
+        cfg.sensor.substeps,
+    )?;
+    let qe: [f64; 3] = args
+        .qe_rgb
+        .as_slice()
+        .try_into()
+        .context("--qe-rgb: give three values R,G,B")?;
+    Ok(multicapture::simulate::simulate_colour_motion(
+        &channels,
+        window,
+        cfg.border,
+        &motion,
+        &cfg.sensor,
+        cfa,
+        qe,
+        progress,
+    )?)
 }

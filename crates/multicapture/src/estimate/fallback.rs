@@ -125,6 +125,12 @@ pub struct FallbackOptions {
     /// ... else that of a window four times as wide where it exceeds this
     /// many; so is the excess that no window flags, over the whole image.
     pub wide_bias_sigma: f64,
+    /// Distance in pixels to the nearest neighbour that measures the same
+    /// thing, for the track's nearest-pixel error (step 3): 1 on a
+    /// monochrome sensor, 2 on a Bayer mosaic, whose neighbours at 1 are of
+    /// another colour ([`crate::colour`]). The image's differences over
+    /// that distance are divided by it (first order).
+    pub same_colour_step_px: usize,
 }
 
 impl Default for FallbackOptions {
@@ -136,6 +142,7 @@ impl Default for FallbackOptions {
             fine_select_sigma: 3.0,
             bias_sigma: 1.0,
             wide_bias_sigma: 2.0,
+            same_colour_step_px: 1,
         }
     }
 }
@@ -475,7 +482,7 @@ fn pixel_candidates(
 
 /// Means over square windows of half size `h` of the finite entries of a
 /// map, from a summed-area table (`O(1)` per pixel).
-struct WindowMeans {
+pub(crate) struct WindowMeans {
     rows: usize,
     cols: usize,
     sum: Vec<f64>,
@@ -483,8 +490,8 @@ struct WindowMeans {
 }
 
 impl WindowMeans {
-    #[cfg(test)]
-    fn new(map: &Array2<f64>) -> WindowMeans {
+    /// The table of `map`.
+    pub(crate) fn new(map: &Array2<f64>) -> WindowMeans {
         let (rows, cols) = map.dim();
         WindowMeans::from_fn(rows, cols, |i| map[[i / cols, i % cols]])
     }
@@ -532,7 +539,7 @@ impl WindowMeans {
     }
 
     /// The mean and the number of finite entries over the window at `(r, c)`.
-    fn at(&self, r: usize, c: usize, h: usize) -> (f64, u32) {
+    pub(crate) fn at(&self, r: usize, c: usize, h: usize) -> (f64, u32) {
         let w = self.cols + 1;
         let (r0, c0) = (r.saturating_sub(h), c.saturating_sub(h));
         let (r1, c1) = ((r + h + 1).min(self.rows), (c + h + 1).min(self.cols));
@@ -622,6 +629,48 @@ impl Candidate<'_> {
     }
 }
 
+/// The squared sampling error of each pixel's track (less its noise), from
+/// the bilinear interpolation of the track's own image around it, read at
+/// the neighbours `step` pixels away (those of the pixel's own colour),
+/// their differences divided by `step`. A neighbour off the image or
+/// without a usable track counts as the pixel itself (no difference).
+fn sampling_error(px: &[PixelCandidates], rows: usize, cols: usize, step: usize) -> Array2<f64> {
+    let at = |r: usize, c: usize| &px[r * cols + c];
+    let s = step as f64;
+    per_pixel(rows, cols, |r, c| {
+        let p = at(r, c);
+        if !p.track.usable() {
+            return 0.0;
+        }
+        let near = |dr: isize, dc: isize| {
+            let (rr, cc) = (
+                r as isize + dr * step as isize,
+                c as isize + dc * step as isize,
+            );
+            let inside = rr >= 0 && cc >= 0 && (rr as usize) < rows && (cc as usize) < cols;
+            let t = if inside {
+                at(rr as usize, cc as usize).track
+            } else {
+                p.track
+            };
+            if t.usable() { t } else { p.track }
+        };
+        let (e, v) = p.moments.interpolation_error(
+            |dr, dc| {
+                let m = near(dr, dc).mu;
+                // step 1: the neighbour itself (the same bits as before)
+                if step == 1 {
+                    m
+                } else {
+                    p.track.mu + (m - p.track.mu) / s
+                }
+            },
+            |dr, dc| near(dr, dc).var / (s * s),
+        );
+        (e * e - v).max(0.0)
+    })
+}
+
 /// A partner of the track in step 1: its estimate and covariance with the
 /// track.
 type Partner = fn(&PixelCandidates) -> (Est, f64);
@@ -633,31 +682,10 @@ fn combine_track_and_own(
     px: &[PixelCandidates],
     rows: usize,
     cols: usize,
-    h: usize,
+    fopts: &FallbackOptions,
 ) -> (CandidateMaps, Vec<(f64, u8)>) {
-    let at = |r: usize, c: usize| &px[r * cols + c];
-    // the sampling error of the track, from the bilinear interpolation of
-    // its own image
-    let sampling2 = per_pixel(rows, cols, |r, c| {
-        let p = at(r, c);
-        if !p.track.usable() {
-            return 0.0;
-        }
-        let clamp =
-            |r: usize, d: isize, n: usize| (r as isize + d).clamp(0, n as isize - 1) as usize;
-        let near = |dr: isize, dc: isize| at(clamp(r, dr, rows), clamp(c, dc, cols)).track;
-        let (e, v) = p.moments.interpolation_error(
-            |dr, dc| {
-                let t = near(dr, dc);
-                if t.usable() { t.mu } else { p.track.mu }
-            },
-            |dr, dc| {
-                let t = near(dr, dc);
-                if t.usable() { t.var } else { p.track.var }
-            },
-        );
-        (e * e - v).max(0.0)
-    });
+    let h = fopts.combine_half_window;
+    let sampling2 = sampling_error(px, rows, cols, fopts.same_colour_step_px.max(1));
     // each partner's squared bias against the track, pooled
     let partners: [Partner; 2] = [
         |p| (p.own, p.cov_track_own),
@@ -1020,7 +1048,7 @@ pub fn reconstruct_with_fallback(
         Ok(px)
     })?;
     let (combined, weight) = timed(&mut timings, "estimate/combine", || {
-        combine_track_and_own(&px, rows, cols, fopts.combine_half_window)
+        combine_track_and_own(&px, rows, cols, fopts)
     });
     let own = |pick: fn(&PixelCandidates) -> Est| Candidate::Own(&px, pick);
     let first = own(|p| p.first);

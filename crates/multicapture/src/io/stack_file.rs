@@ -890,6 +890,7 @@ mod tests {
             border_px: None,
             gain_e_per_dv: None,
             read_noise_e: None,
+            colour: None,
         });
         m
     }

@@ -8,13 +8,14 @@
 //! - [`svg`]: small hand-written SVG line plots (Figure 4: cumulative charge
 //!   `Q_k` against capture `k`);
 //! - [`demo`]: the `demo` command's self-contained HTML report on a built-in
-//!   chart;
+//!   chart; [`colour_demo`] its colour version (`demo --colour`);
 //! - [`OutputSet`]: a set of output files written all or nothing.
 //!
 //! Every output set is first built in memory, then staged file by file
 //! beside its target and only committed when every file is staged
 //! ([`crate::io::atomic`]), so a failed run leaves no partial report.
 
+pub mod colour_demo;
 pub mod demo;
 pub mod figures;
 pub mod svg;

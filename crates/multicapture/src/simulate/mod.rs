@@ -44,7 +44,7 @@ pub mod sensor;
 #[cfg(test)]
 mod tests;
 
-use ndarray::{Array2, Array4, Axis};
+use ndarray::{Array2, Array3, Array4, Axis};
 
 pub use crate::pixel_maps::FixedPatternConfig;
 pub use charts::Chart;
@@ -123,6 +123,10 @@ pub struct Simulation {
     /// relative to `(r, c)`, as `[drow, dcol]`, from the captures' mean
     /// poses. `None` for global motion.
     pub motion_field: Option<Array4<f32>>,
+    /// A colour simulation's truth ([`simulate_colour`]): the RGB scene
+    /// seen at the first capture's mean pose, levels, `(rows, cols, 3)`
+    /// (then [`Simulation::truth`] is its luma).
+    pub truth_rgb: Option<Array3<f32>>,
 }
 
 /// Runs the simulator: loads the scene, samples the motion
@@ -223,7 +227,76 @@ pub fn simulate_motion(
         }
         None => scene,
     };
-    expose(scene, &[], window, border, motion, sensor, progress)
+    expose(scene, &[], window, border, motion, sensor, None, progress)
+}
+
+/// Simulates a colour sensor ([`crate::colour`]): a mosaic stack whose
+/// pixel `(r, c)` sees channel `cfa.channel(r, c)` of the scene (`channels`:
+/// R, G, B in levels, each `(rows, cols)`, finite and >= 0) with that
+/// channel's quantum efficiency `qe_rgb` (electrons per photon, each in
+/// `(0, 1]`). The sidecar carries the CFA and, in its truth, each channel's
+/// electrons per level; [`Simulation::truth_rgb`] is the RGB truth and
+/// [`Simulation::truth`] its luma (in levels at `sensor.qe`). Otherwise as
+/// [`simulate_motion`].
+#[allow(clippy::too_many_arguments)]
+pub fn simulate_colour_motion(
+    channels: &[Array2<f64>; 3],
+    window: Window,
+    border: Option<usize>,
+    motion: &SampledMotion,
+    sensor: &SensorConfig,
+    cfa: crate::colour::Cfa,
+    qe_rgb: [f64; 3],
+    progress: &dyn Progress,
+) -> Result<Simulation> {
+    sensor.validate()?;
+    if let Some(q) = qe_rgb
+        .iter()
+        .find(|q| !(q.is_finite() && **q > 0.0 && **q <= 1.0))
+    {
+        return Err(Error::param(
+            "qe-rgb",
+            format!("{q}; valid: three quantum efficiencies in (0, 1]"),
+        ));
+    }
+    for (ch, name) in channels
+        .iter()
+        .zip(["red channel", "green channel", "blue channel"])
+    {
+        check_scene(ch, name)?;
+    }
+    let (h, w) = channels[0].dim();
+    if channels.iter().any(|c| c.dim() != (h, w)) {
+        return Err(Error::param("scene", "the three channels differ in size"));
+    }
+    window.check_inside(h, w)?;
+    check_motion(motion, window, sensor)?;
+    let masked: Vec<Array2<f64>> = channels
+        .iter()
+        .map(|c| match border {
+            Some(b) => apply_border(c, window, b),
+            None => Ok(c.clone()),
+        })
+        .collect::<Result<_>>()?;
+    let l = scene::LUMA;
+    let luma = Array2::from_shape_fn((h, w), |p| {
+        l[0] * masked[0][p] + l[1] * masked[1][p] + l[2] * masked[2][p]
+    });
+    let colour = sensor::ColourScene {
+        cfa,
+        channels: [&masked[0], &masked[1], &masked[2]],
+        relative_qe: qe_rgb.map(|q| q / sensor.qe),
+    };
+    expose(
+        &luma,
+        &[],
+        window,
+        border,
+        motion,
+        sensor,
+        Some(&colour),
+        progress,
+    )
 }
 
 /// Simulates a scene that changes over time (see the module docs): `frames`
@@ -279,7 +352,7 @@ pub fn simulate_frames(
     };
     let motion = SampledMotion::Global(vec![[0.0, 0.0]; sensor.captures * sensor.substeps]);
     expose(
-        &masked[0], &masked, window, border, &motion, sensor, progress,
+        &masked[0], &masked, window, border, &motion, sensor, None, progress,
     )
 }
 
@@ -305,7 +378,9 @@ fn check_scene(scene: &Array2<f64>, what: &str) -> Result<()> {
 }
 
 /// The sensor run and the truth, from a checked and masked scene (and, for a
-/// changing scene, its checked and masked frames; empty otherwise).
+/// changing scene, its checked and masked frames; empty otherwise; for a
+/// colour sensor, the masked channels, `scene` being their luma).
+#[allow(clippy::too_many_arguments)]
 fn expose(
     scene: &Array2<f64>,
     frames: &[Array2<f64>],
@@ -313,6 +388,7 @@ fn expose(
     border: Option<usize>,
     motion: &SampledMotion,
     sensor: &SensorConfig,
+    colour: Option<&sensor::ColourScene>,
     progress: &dyn Progress,
 ) -> Result<Simulation> {
     let frame_views: Vec<ndarray::ArrayView2<f64>> = frames.iter().map(|f| f.view()).collect();
@@ -324,6 +400,7 @@ fn expose(
         cols: window.cols,
         motion,
         substeps: sensor.substeps,
+        colour,
     };
     let maps = sensor.fpn.draw(window.rows, window.cols)?;
     let dig = sensor::read_out(&exposure, sensor, &maps, progress)?;
@@ -335,6 +412,16 @@ fn expose(
         substeps: 1,
         ..exposure
     };
+    let truth_rgb = colour.map(|_| {
+        Array3::from_shape_fn((window.rows, window.cols, 3), |(i, j, ch)| {
+            at_mean.channel_level_at(ch, 0, i, j) as f32
+        })
+    });
+    // a colour scene's luma truth: its monochrome scene (the luma)
+    let plain = sensor::Exposure {
+        colour: None,
+        ..at_mean
+    };
     let mut truth = Array2::<f32>::zeros((window.rows, window.cols));
     {
         use rayon::prelude::*;
@@ -344,7 +431,7 @@ fn expose(
             .enumerate()
             .for_each(|(i, mut row)| {
                 for (j, t) in row.iter_mut().enumerate() {
-                    *t = at_mean.level_at(0, i, j) as f32;
+                    *t = plain.level_at(0, i, j) as f32;
                 }
             });
     }
@@ -387,6 +474,7 @@ fn expose(
         dark_current_e_per_s: sensor.dark_current_e_per_s,
         pixel_maps: None,
         calibration: None,
+        cfa: colour.map(|c| c.cfa),
         truth: Some(Truth {
             image: String::new(),
             electrons_per_level_per_capture: sensor.electrons_per_level(),
@@ -394,6 +482,12 @@ fn expose(
             border_px: border,
             gain_e_per_dv: None,
             read_noise_e: None,
+            colour: colour.map(|c| crate::colour::ColourTruth {
+                image: String::new(),
+                electrons_per_level_per_capture: c
+                    .relative_qe
+                    .map(|q| q * sensor.electrons_per_level()),
+            }),
         }),
     };
     let stack = CaptureStack::new(dig.data, meta)?.with_maps(maps)?;
@@ -401,6 +495,7 @@ fn expose(
         stack,
         truth,
         motion_field,
+        truth_rgb,
     })
 }
 

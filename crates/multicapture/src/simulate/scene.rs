@@ -168,7 +168,7 @@ pub fn load_scene_frames(dir: &Path) -> Result<Vec<Array2<f64>>> {
 
 /// MATLAB `rgb2gray` weights: the first row of `inv([1 0.956 0.621; 1 -0.272
 /// -0.647; 1 -1.106 1.703])`.
-const LUMA: [f64; 3] = [
+pub(crate) const LUMA: [f64; 3] = [
     0.298_936_021_293_775,
     0.587_043_074_451_121,
     0.114_020_904_255_103,

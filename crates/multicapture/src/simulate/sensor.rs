@@ -247,6 +247,18 @@ pub(crate) struct Exposure<'a> {
     pub cols: usize,
     pub motion: &'a SampledMotion,
     pub substeps: usize,
+    /// A colour sensor: each pixel sees its channel's scene through its
+    /// channel's quantum efficiency (`scene` is then only the truth's luma).
+    pub colour: Option<&'a ColourScene<'a>>,
+}
+
+/// What a colour sensor sees ([`crate::colour`]): the scene per channel
+/// (R, G, B, in levels) and, per channel, the quantum efficiency relative to
+/// [`SensorConfig::qe`].
+pub(crate) struct ColourScene<'a> {
+    pub cfa: crate::colour::Cfa,
+    pub channels: [&'a ndarray::Array2<f64>; 3],
+    pub relative_qe: [f64; 3],
 }
 
 /// The 1-D indicator of `[lo, hi)` on the integer grid, linearly interpolated
@@ -264,9 +276,22 @@ fn interval_cover(y: f64, lo: f64, hi: f64) -> f64 {
 }
 
 impl Exposure<'_> {
-    /// The scene during sub-step `s`.
+    /// The scene during sub-step `s` at pixel `(i, j)`, and the factor of
+    /// its level (a colour pixel's relative quantum efficiency, else 1).
     #[inline]
-    fn scene_at(&self, s: usize) -> &ArrayView2<'_, f64> {
+    fn scene_at(&self, s: usize, i: usize, j: usize) -> (ArrayView2<'_, f64>, f64) {
+        match self.colour {
+            Some(c) => {
+                let ch = c.cfa.channel(i, j);
+                (c.channels[ch].view(), c.relative_qe[ch])
+            }
+            None => (self.plain_scene_at(s).view(), 1.0),
+        }
+    }
+
+    /// The (monochrome) scene during sub-step `s`.
+    #[inline]
+    fn plain_scene_at(&self, s: usize) -> &ArrayView2<'_, f64> {
         if self.frames.is_empty() {
             &self.scene
         } else {
@@ -276,6 +301,13 @@ impl Exposure<'_> {
 
     /// The largest level any capture sees (of the scene or of every frame).
     fn max_level(&self) -> f64 {
+        if let Some(c) = self.colour {
+            return (0..3)
+                .map(|ch| {
+                    c.channels[ch].iter().fold(0.0, |m: f64, &v| m.max(v)) * c.relative_qe[ch]
+                })
+                .fold(0.0, f64::max);
+        }
         std::iter::once(&self.scene)
             .chain(self.frames)
             .flat_map(|f| f.iter().copied())
@@ -286,8 +318,23 @@ impl Exposure<'_> {
     #[inline]
     pub(crate) fn level_at(&self, s: usize, i: usize, j: usize) -> f64 {
         let (y, x) = (i as f64, j as f64);
+        let (scene, factor) = self.scene_at(s, i, j);
+        factor * self.level_in(&scene, s, y, x)
+    }
+
+    /// The level of channel `ch` of a colour scene (not scaled by its
+    /// quantum efficiency) that sensor pixel `(i, j)` sees at sub-step `s`:
+    /// the colour truth. 0 for a monochrome exposure.
+    pub(crate) fn channel_level_at(&self, ch: usize, s: usize, i: usize, j: usize) -> f64 {
+        self.colour.map_or(0.0, |c| {
+            self.level_in(&c.channels[ch].view(), s, i as f64, j as f64)
+        })
+    }
+
+    /// The level of `scene` that the sensor point `(y, x)` sees at sub-step `s`.
+    #[inline]
+    fn level_in(&self, scene: &ArrayView2<'_, f64>, s: usize, y: f64, x: f64) -> f64 {
         let [oy, ox] = self.origin;
-        let scene = self.scene_at(s);
         match self.motion {
             SampledMotion::Global(p) => sample_bilinear(scene, oy + y - p[s][0], ox + x - p[s][1]),
             SampledMotion::Rotation(angles) => {
@@ -778,6 +825,7 @@ mod tests {
                                 cols: 30,
                                 motion,
                                 substeps: 2,
+                                colour: None,
                             };
                             let want =
                                 digitize(integrate(&exp, &cfg, &m, &NoProgress).unwrap(), &cfg)
