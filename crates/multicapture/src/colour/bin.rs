@@ -25,40 +25,8 @@ use crate::stack::{CaptureStack, ReadMode, SATURATION_MARGIN_SIGMA, StackMeta};
 /// to four times the saturation level, which is the binned stack's).
 /// An odd last row or column is left out.
 pub fn binned_luminance(stack: &CaptureStack) -> Result<CaptureStack<'static>> {
-    let meta = stack.meta();
-    let (n, rows, cols) = (stack.captures(), stack.rows() / 2, stack.cols() / 2);
-    if rows == 0 || cols == 0 {
-        return Err(Error::param(
-            "cfa",
-            format!(
-                "a {}x{} mosaic has no 2x2 block; valid: at least 2x2 pixels",
-                stack.rows(),
-                stack.cols()
-            ),
-        ));
-    }
-    let charge = well_charge(stack);
-    let sat = meta.saturation_e();
-    let mut data = Array3::<f32>::zeros((n + 1, rows, cols));
-    data.axis_iter_mut(Axis(0))
-        .into_par_iter()
-        .enumerate()
-        .skip(1)
-        .for_each(|(k, mut frame)| {
-            for ((r, c), v) in frame.indexed_iter_mut() {
-                let (mut sum, mut saturated) = (0.0, false);
-                for (dr, dc) in [(0, 0), (0, 1), (1, 0), (1, 1)] {
-                    let q = charge(k, 2 * r + dr, 2 * c + dc);
-                    saturated |= sat.is_some_and(|s| q >= s);
-                    sum += q;
-                }
-                *v = match sat {
-                    Some(s) if saturated => (4.0 * s) as f32,
-                    _ => sum as f32,
-                };
-            }
-        });
-    CaptureStack::new(data, luminance_meta(meta))
+    let (rows, cols) = (stack.rows() / 2, stack.cols() / 2);
+    block_sums(stack, rows, cols, |r, c| (2 * r, 2 * c))
 }
 
 /// The stack of 2x2 box sums at every pixel, `(N + 1, rows, cols)` in
@@ -70,24 +38,42 @@ pub fn binned_luminance(stack: &CaptureStack) -> Result<CaptureStack<'static>> {
 /// correlated, which the motion stage's noise model does not know; the
 /// values are otherwise as [`binned_luminance`]'s.
 pub fn box_luminance(stack: &CaptureStack) -> Result<CaptureStack<'static>> {
-    let meta = stack.meta();
-    let (n, rows, cols) = (stack.captures(), stack.rows(), stack.cols());
-    if rows < 2 || cols < 2 {
+    let (rows, cols) = (stack.rows(), stack.cols());
+    let last = (rows.saturating_sub(2), cols.saturating_sub(2));
+    block_sums(stack, rows, cols, |r, c| (r.min(last.0), c.min(last.1)))
+}
+
+/// The `(N + 1, rows, cols)` stack whose pixel `(r, c)` is the sum of the
+/// 2x2 block of `stack` with top-left `origin(r, c)`, with the sidecar of
+/// such sums ([`luminance_meta`]); a block with a saturated read is
+/// saturated. An error for a mosaic without a 2x2 block.
+fn block_sums(
+    stack: &CaptureStack,
+    rows: usize,
+    cols: usize,
+    origin: impl Fn(usize, usize) -> (usize, usize) + Sync,
+) -> Result<CaptureStack<'static>> {
+    if stack.rows() < 2 || stack.cols() < 2 {
         return Err(Error::param(
             "cfa",
-            format!("a {rows}x{cols} mosaic has no 2x2 block; valid: at least 2x2 pixels"),
+            format!(
+                "a {}x{} mosaic has no 2x2 block; valid: at least 2x2 pixels",
+                stack.rows(),
+                stack.cols()
+            ),
         ));
     }
+    let meta = stack.meta();
     let charge = well_charge(stack);
     let sat = meta.saturation_e();
-    let mut data = Array3::<f32>::zeros((n + 1, rows, cols));
+    let mut data = Array3::<f32>::zeros((stack.captures() + 1, rows, cols));
     data.axis_iter_mut(Axis(0))
         .into_par_iter()
         .enumerate()
         .skip(1)
         .for_each(|(k, mut frame)| {
             for ((r, c), v) in frame.indexed_iter_mut() {
-                let (r0, c0) = (r.min(rows - 2), c.min(cols - 2));
+                let (r0, c0) = origin(r, c);
                 let (mut sum, mut saturated) = (0.0, false);
                 for (dr, dc) in [(0, 0), (0, 1), (1, 0), (1, 1)] {
                     let q = charge(k, r0 + dr, c0 + dc);

@@ -10,8 +10,6 @@
 //! - [`write_truth_rgb`], [`read_truth_rgb`]: `NAME.truth_rgb.npy`, named in
 //!   the sidecar's `truth.colour.image`.
 
-use std::fs::File;
-use std::io::BufReader;
 use std::path::{Path, PathBuf};
 
 use ndarray::{Array3, ArrayView3, Axis, Ix3};
@@ -176,52 +174,23 @@ pub fn read_rgb(path: &Path) -> Result<Array3<f32>> {
 }
 
 fn read_rgb_exr(path: &Path) -> Result<Array3<f32>> {
-    use exr::prelude::*;
-    let file = File::open(path).map_err(|e| crate::Error::io(path, e))?;
-    let meta = exr::meta::MetaData::read_from_buffered(BufReader::new(file), false)
-        .map_err(|e| exr_err(path, e))?;
-    let samples = meta.headers.iter().fold(0u128, |s, h| {
-        let n = h.layer_size.width() as u128 * h.layer_size.height() as u128;
-        s.saturating_add(n.saturating_mul(h.channels.list.len() as u128))
-    });
-    crate::limits::check_memory(
-        format!(
-            "{}: an EXR of {} layers",
-            path.display(),
-            meta.headers.len()
-        ),
-        samples.checked_mul(8),
-    )?;
-    let file = File::open(path).map_err(|e| crate::Error::io(path, e))?;
-    let img = read()
-        .no_deep_data()
-        .largest_resolution_level()
-        .all_channels()
-        .first_valid_layer()
-        .all_attributes()
-        .from_buffered(BufReader::new(file))
-        .map_err(|e| exr_err(path, e))?;
-    let layer = img.layer_data;
-    let (w, h) = (layer.size.width(), layer.size.height());
+    let (w, h, list) = crate::io::image_file::read_exr_channels(path)?;
     let mut out = Array3::<f32>::zeros((h, w, 3));
     for (ch, name) in super::CHANNELS.iter().enumerate() {
-        let channel = layer
-            .channel_data
-            .list
-            .iter()
-            .find(|c| c.name == **name)
-            .ok_or_else(|| {
-                crate::Error::format(
-                    path,
-                    format!("no EXR channel {name}; valid: channels R, G, B"),
-                )
-            })?;
-        for (v, s) in out
-            .index_axis_mut(Axis(2), ch)
-            .iter_mut()
-            .zip(channel.sample_data.values_as_f32())
-        {
-            *v = s;
+        let (_, values) = list.iter().find(|(n, _)| n == name).ok_or_else(|| {
+            Error::format(
+                path,
+                format!("no EXR channel {name}; valid: channels R, G, B"),
+            )
+        })?;
+        if values.len() != w * h {
+            return Err(Error::format(
+                path,
+                format!("channel {name} does not fill {h}x{w} pixels"),
+            ));
+        }
+        for (v, s) in out.index_axis_mut(Axis(2), ch).iter_mut().zip(values) {
+            *v = *s;
         }
     }
     Ok(out)

@@ -205,6 +205,30 @@ fn grayscale_z(scene: &[Array2<f64>; 3], window: Window, shift: [f64; 2], seed: 
     .std
 }
 
+/// Scores auto + blue and the per-pixel estimators (liu, first, last) on
+/// `sim` and checks that auto + blue is at or above each on every channel;
+/// returns auto + blue's PSNR and measured z spreads.
+fn assert_auto_blue_beats_per_pixel(sim: &crate::simulate::Simulation) -> ([f64; 3], [f64; 3]) {
+    let (blue, z) = score(sim, EstimatorKind::Blue, MotionMethod::Auto);
+    for (name, e) in [
+        ("liu", EstimatorKind::Liu),
+        ("first", EstimatorKind::First),
+        ("last", EstimatorKind::Last),
+    ] {
+        let (other, _) = score(sim, e, MotionMethod::None);
+        eprintln!("{name}: {other:?}, auto + blue {blue:?}");
+        for ch in 0..3 {
+            assert!(
+                blue[ch] >= other[ch],
+                "channel {ch}: auto + blue {} dB, {name} {} dB",
+                blue[ch],
+                other[ch]
+            );
+        }
+    }
+    (blue, z.expect("blue has a variance"))
+}
+
 /// Issue 20 part 4's claim on the built-in colour chart moving 4 pixels
 /// diagonally: auto + blue at or above liu and either single capture on
 /// every channel, and a variance on the measured values as honest as
@@ -220,24 +244,7 @@ fn auto_blue_beats_liu_and_single_captures_on_every_channel() {
         cols: 72,
     };
     let sim = colour_sim(&scene, window, [4.0, 4.0], 3);
-    let (blue, z) = score(&sim, EstimatorKind::Blue, MotionMethod::Auto);
-    let z = z.unwrap();
-    for (name, e) in [
-        ("liu", EstimatorKind::Liu),
-        ("first", EstimatorKind::First),
-        ("last", EstimatorKind::Last),
-    ] {
-        let (other, _) = score(&sim, e, MotionMethod::None);
-        eprintln!("{name}: {other:?}, auto + blue {blue:?}");
-        for ch in 0..3 {
-            assert!(
-                blue[ch] >= other[ch],
-                "channel {ch}: auto + blue {} dB, {name} {} dB",
-                blue[ch],
-                other[ch]
-            );
-        }
-    }
+    let (_, z) = assert_auto_blue_beats_per_pixel(&sim);
     let gray = grayscale_z(&scene, window, [4.0, 4.0], 3);
     eprintln!("auto + blue measured z std {z:?}, grayscale {gray:.3}");
     // about 1300 measured values per R or B channel: the std's standard
@@ -285,22 +292,11 @@ fn colour_lena_auto_blue_beats_liu_and_single_captures() {
         cols: 100,
     };
     let sim = colour_sim(&scene, window, [4.0, 4.0], 1);
-    let (blue, z) = score(&sim, EstimatorKind::Blue, MotionMethod::Auto);
-    for e in [
-        EstimatorKind::Liu,
-        EstimatorKind::First,
-        EstimatorKind::Last,
-    ] {
-        let (other, _) = score(&sim, e, MotionMethod::None);
-        eprintln!("{e:?}: {other:?}, auto + blue {blue:?}, z {z:?}");
-        for ch in 0..3 {
-            assert!(
-                blue[ch] >= other[ch],
-                "channel {ch}: {} vs {}",
-                blue[ch],
-                other[ch]
-            );
-        }
+    let (blue, z) = assert_auto_blue_beats_per_pixel(&sim);
+    eprintln!("lena: auto + blue {blue:?}, measured z std {z:?}");
+    // lena is a scene where grayscale auto + blue is honest: so is colour
+    for (ch, s) in z.iter().enumerate() {
+        assert!((0.9..1.1).contains(s), "channel {ch}: z std {s}");
     }
 }
 

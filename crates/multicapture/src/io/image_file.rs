@@ -761,10 +761,14 @@ fn exr_err(path: &Path, e: exr::error::Error) -> Error {
     }
 }
 
-/// Reads an OpenEXR image: the channel named `Y`, or the only channel.
-/// The header is read first, and every layer and channel it declares (as
-/// f32) is checked against the memory limit before any pixel is read.
-fn read_exr(path: &Path) -> Result<Array2<f32>> {
+/// An EXR layer's channels: `(width, height, [(name, values)])`, values
+/// in row order.
+pub(crate) type ExrChannels = (usize, usize, Vec<(String, Vec<f32>)>);
+
+/// The channels of an OpenEXR image's first valid layer ([`ExrChannels`]). The header is read first, and every layer
+/// and channel it declares (as f32) is checked against the memory limit
+/// before any pixel is read.
+pub(crate) fn read_exr_channels(path: &Path) -> Result<ExrChannels> {
     use exr::prelude::*;
     let file = File::open(path).map_err(|e| crate::Error::io(path, e))?;
     let meta = exr::meta::MetaData::read_from_buffered(BufReader::new(file), false)
@@ -798,19 +802,31 @@ fn read_exr(path: &Path) -> Result<Array2<f32>> {
         .map_err(|e| exr_err(path, e))?;
     let layer = img.layer_data;
     let (w, h) = (layer.size.width(), layer.size.height());
-    let list = &layer.channel_data.list;
-    let channel = list
+    let channels = layer
+        .channel_data
+        .list
         .iter()
-        .find(|c| c.name == *"Y")
-        .or(if list.len() == 1 { list.first() } else { None })
+        .map(|c| (c.name.to_string(), c.sample_data.values_as_f32().collect()))
+        .collect();
+    Ok((w, h, channels))
+}
+
+/// Reads an OpenEXR image: the channel named `Y`, or the only channel
+/// ([`read_exr_channels`]).
+fn read_exr(path: &Path) -> Result<Array2<f32>> {
+    let (w, h, mut list) = read_exr_channels(path)?;
+    let i = list
+        .iter()
+        .position(|(n, _)| n == "Y")
+        .or(if list.len() == 1 { Some(0) } else { None })
         .ok_or_else(|| {
-            let names: Vec<String> = list.iter().map(|c| c.name.to_string()).collect();
+            let names: Vec<&str> = list.iter().map(|(n, _)| n.as_str()).collect();
             crate::Error::format(
                 path,
                 format!("EXR channels {names:?}: valid: a channel named \"Y\" or a single channel"),
             )
         })?;
-    let values: Vec<f32> = channel.sample_data.values_as_f32().collect();
+    let values = list.swap_remove(i).1;
     to_array(path, h, w, values)
 }
 
