@@ -497,6 +497,48 @@ pub fn resample(image: &Array2<f64>, rows: usize, cols: usize) -> Array2<f64> {
     out
 }
 
+/// [`sample_bilinear`] along a row: `out[j]` is `sample_bilinear(scene, y,
+/// x(j))`, to the bit (the same arithmetic, with `y`'s floor, fraction and
+/// rows taken once for the row).
+pub(crate) fn sample_bilinear_row(
+    scene: &ArrayView2<'_, f64>,
+    y: f64,
+    x: impl Fn(usize) -> f64,
+    out: &mut [f64],
+) {
+    let (h, w) = scene.dim();
+    let y0 = floor(y);
+    let fy = y - y0;
+    let row = |r: f64| (r >= 0.0 && r < h as f64).then(|| scene.row(r as usize));
+    let (top_row, bottom_row) = (row(y0), row(y0 + 1.0));
+    let at = |line: &Option<ndarray::ArrayView1<'_, f64>>, c: f64| -> f64 {
+        match line {
+            Some(line) if c >= 0.0 && c < w as f64 => line[c as usize],
+            _ => 0.0,
+        }
+    };
+    for (j, o) in out.iter_mut().enumerate() {
+        let x = x(j);
+        let x0 = floor(x);
+        let fx = x - x0;
+        let top = if fx == 0.0 {
+            at(&top_row, x0)
+        } else {
+            (1.0 - fx) * at(&top_row, x0) + fx * at(&top_row, x0 + 1.0)
+        };
+        *o = if fy == 0.0 {
+            top
+        } else {
+            let bottom = if fx == 0.0 {
+                at(&bottom_row, x0)
+            } else {
+                (1.0 - fx) * at(&bottom_row, x0) + fx * at(&bottom_row, x0 + 1.0)
+            };
+            (1.0 - fy) * top + fy * bottom
+        };
+    }
+}
+
 /// What the sensor window sees with the scene at `position` (`(drow, dcol)`,
 /// see the module docs): a `window.rows x window.cols` array of levels.
 pub fn sample_window(scene: &Array2<f64>, window: Window, position: [f64; 2]) -> Array2<f64> {

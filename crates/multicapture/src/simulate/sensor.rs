@@ -47,7 +47,7 @@ use rand_distr::{Distribution, Poisson, StandardNormal};
 use rayon::prelude::*;
 
 use super::motion::SampledMotion;
-use super::scene::sample_bilinear;
+use super::scene::{sample_bilinear, sample_bilinear_row};
 use crate::error::{Error, Result};
 use crate::pixel_maps::{FixedPatternConfig, PixelMaps};
 use crate::progress::Progress;
@@ -225,6 +225,7 @@ fn stream(seed: u64, capture: usize, row: usize) -> StdRng {
 /// `rand_distr::Poisson` rejects). `mu` must be below `Poisson::MAX_LAMBDA`
 /// (checked by the caller); otherwise the result is NaN, which
 /// [`crate::stack::CaptureStack::new`] then rejects.
+#[cfg(test)]
 pub(crate) fn poisson<R: Rng + ?Sized>(rng: &mut R, mu: f64) -> f64 {
     if mu == 0.0 {
         return 0.0;
@@ -232,6 +233,40 @@ pub(crate) fn poisson<R: Rng + ?Sized>(rng: &mut R, mu: f64) -> f64 {
     match Poisson::new(mu) {
         Ok(d) => d.sample(rng),
         Err(_) => f64::NAN,
+    }
+}
+
+/// An exact Poisson draw (0 for a mean of 0, NaN beyond the sampler's
+/// range, which [`crate::stack::CaptureStack::new`] then rejects) that keeps
+/// the last distribution it built: neighbouring pixels of flat regions share
+/// their mean, and building the sampler is a good part of a draw. The same
+/// draws as building `Poisson::new(mu)` for each.
+struct PoissonCache {
+    mu: f64,
+    dist: Option<Poisson<f64>>,
+}
+
+impl PoissonCache {
+    fn new() -> Self {
+        PoissonCache {
+            mu: f64::NAN,
+            dist: None,
+        }
+    }
+
+    #[inline]
+    fn sample<R: Rng + ?Sized>(&mut self, rng: &mut R, mu: f64) -> f64 {
+        if mu == 0.0 {
+            return 0.0;
+        }
+        if mu.to_bits() != self.mu.to_bits() {
+            self.mu = mu;
+            self.dist = Poisson::new(mu).ok();
+        }
+        match &self.dist {
+            Some(d) => d.sample(rng),
+            None => f64::NAN,
+        }
     }
 }
 
@@ -369,6 +404,22 @@ impl Exposure<'_> {
         }
     }
 
+    /// [`Exposure::level`] of every pixel of row `i` during 0-based capture
+    /// `k`, to the bit; a monochrome translation without sub-steps (the
+    /// common case) samples the row at once ([`sample_bilinear_row`]; a
+    /// monochrome level's factor is 1, which changes no bit).
+    fn row_levels(&self, k: usize, i: usize, out: &mut [f64]) {
+        if let (1, SampledMotion::Global(p), None) = (self.substeps, self.motion, self.colour) {
+            let [oy, ox] = self.origin;
+            let y = oy + i as f64 - p[k][0];
+            sample_bilinear_row(self.plain_scene_at(k), y, |j| ox + j as f64 - p[k][1], out);
+        } else {
+            for (j, o) in out.iter_mut().enumerate() {
+                *o = self.level(k, i, j);
+            }
+        }
+    }
+
     /// Mean scene level that pixel `(i, j)` sees during 0-based capture `k`.
     #[inline]
     fn level(&self, k: usize, i: usize, j: usize) -> f64 {
@@ -500,7 +551,13 @@ impl RowModel<'_, '_> {
     /// and `reset` are scratch of `cols` values. The same arithmetic, and
     /// the same random streams (one per capture and row), as
     /// [`integrate`]'s, a row at a time instead of a frame at a time.
-    fn charges(&self, i: usize, out: &mut [f64], well: &mut [f64], reset: &mut [f64]) {
+    fn charges(&self, i: usize, scratch: &mut RowScratch) {
+        let RowScratch {
+            charges: out,
+            well,
+            reset,
+            levels,
+        } = scratch;
         let (cfg, exp) = (self.cfg, self.exp);
         let (n, cols) = (cfg.captures, exp.cols);
         let sigma = cfg.read_noise_e;
@@ -522,11 +579,13 @@ impl RowModel<'_, '_> {
                 *v += f64::from(o);
             }
         }
+        let mut sampler = PoissonCache::new();
         for k in 1..=n {
             let mut rng = cfg.noise.then(|| stream(cfg.seed, k, i));
             let row = &mut out[(k - 1) * cols..k * cols];
+            exp.row_levels(k - 1, i, levels);
             for j in 0..cols {
-                let photo = exp.level(k - 1, i, j) * self.e_per_level;
+                let photo = levels[j] * self.e_per_level;
                 let mu = match response {
                     Some(g) => photo * f64::from(g[[i, j]]) + self.dark,
                     None => photo + self.dark,
@@ -534,7 +593,7 @@ impl RowModel<'_, '_> {
                 let o = offset.map_or(0.0, |o| f64::from(o[[i, j]]));
                 let (x, v) = match rng.as_mut() {
                     Some(rng) => {
-                        let x = poisson(rng, mu);
+                        let x = sampler.sample(rng, mu);
                         let z: f64 = rng.sample(StandardNormal);
                         (x, sigma * z)
                     }
@@ -554,6 +613,26 @@ impl RowModel<'_, '_> {
                     clip(x) + v
                 };
             }
+        }
+    }
+}
+
+/// One thread's scratch for [`RowModel::charges`]: the row's charges of
+/// every read (`N * cols`), and `cols` each of well, reset read and levels.
+struct RowScratch {
+    charges: Vec<f64>,
+    well: Vec<f64>,
+    reset: Vec<f64>,
+    levels: Vec<f64>,
+}
+
+impl RowScratch {
+    fn new(captures: usize, cols: usize) -> Self {
+        RowScratch {
+            charges: vec![0.0; captures * cols],
+            well: vec![0.0; cols],
+            reset: vec![0.0; cols],
+            levels: vec![0.0; cols],
         }
     }
 }
@@ -621,7 +700,7 @@ pub(crate) fn read_out(
         e_per_level,
         dark,
     };
-    let scratch = || (vec![0.0f64; n * cols], vec![0.0; cols], vec![0.0; cols]);
+    let scratch = || RowScratch::new(n, cols);
     let (adc, units, gain, bits, rounding, clips) = match cfg.adc_bits {
         None => (
             Adc::None,
@@ -647,10 +726,14 @@ pub(crate) fn read_out(
                     // frame 0 (all zeros) is part of the maximum, as in digitize
                     let max_q = (0..rows)
                         .into_par_iter()
-                        .map_init(scratch, |(q, well, reset), i| {
-                            model.charges(i, q, well, reset);
+                        .map_init(scratch, |scratch, i| {
+                            model.charges(i, scratch);
                             progress.inc(1);
-                            q.iter().copied().fold(f64::NEG_INFINITY, f64::max)
+                            scratch
+                                .charges
+                                .iter()
+                                .copied()
+                                .fold(f64::NEG_INFINITY, f64::max)
                         })
                         .collect::<Vec<f64>>()
                         .into_iter()
@@ -686,8 +769,9 @@ pub(crate) fn read_out(
             .axis_iter_mut(Axis(1))
             .into_par_iter()
             .enumerate()
-            .for_each_init(scratch, |(q, well, reset), (i, mut out)| {
-                model.charges(i, q, well, reset);
+            .for_each_init(scratch, |scratch, (i, mut out)| {
+                model.charges(i, scratch);
+                let q = &scratch.charges;
                 for (mut read, charges) in out.axis_iter_mut(Axis(0)).zip(q.chunks_exact(cols)) {
                     for (o, &c) in read.iter_mut().zip(charges) {
                         *o = adc.code(c);
@@ -774,13 +858,18 @@ mod tests {
         use crate::progress::NoProgress;
         use crate::simulate::motion::SampledMotion;
         let scene = Array2::from_shape_fn((40, 50), |(r, c)| ((r * 7 + c * 13) % 97) as f64 * 2.5);
+        // (motion, sub-steps): a translation samples rows at once without them
+        let shift = |steps: usize, a: f64, b: f64| {
+            SampledMotion::Global((0..steps).map(|s| [a * s as f64, b * s as f64]).collect())
+        };
         let motions = [
-            SampledMotion::Global(
-                (0..12)
-                    .map(|s| [0.3 * s as f64, -0.45 * s as f64])
-                    .collect(),
+            (shift(12, 0.3, -0.45), 2),
+            (shift(6, 0.3, -0.45), 1),
+            (shift(6, 1.0, -2.0), 1),
+            (
+                SampledMotion::Rotation((0..12).map(|s| 0.01 * s as f64).collect()),
+                2,
             ),
-            SampledMotion::Rotation((0..12).map(|s| 0.01 * s as f64).collect()),
         ];
         let maps = FixedPatternConfig {
             prnu_pct: 2.0,
@@ -790,7 +879,7 @@ mod tests {
         .draw(20, 30)
         .unwrap();
         let mut case = 0;
-        for motion in &motions {
+        for (motion, substeps) in &motions {
             for (adc_bits, adc_gain) in [
                 (Some(8), AdcGain::Auto),
                 (Some(12), AdcGain::Fixed { e_per_dv: 3.7 }),
@@ -802,7 +891,7 @@ mod tests {
                             case += 1;
                             let cfg = SensorConfig {
                                 captures: 6,
-                                substeps: 2,
+                                substeps: *substeps,
                                 adc_bits,
                                 adc_gain,
                                 mode,
@@ -824,7 +913,7 @@ mod tests {
                                 rows: 20,
                                 cols: 30,
                                 motion,
-                                substeps: 2,
+                                substeps: *substeps,
                                 colour: None,
                             };
                             let want =
