@@ -520,7 +520,14 @@ impl ValueCheck {
         values
             .chunks(CHECK_BLOCK)
             .enumerate()
-            .find(|(_, block)| block.iter().fold(false, |any, &v| any | self.bad(v)))
+            .find(|(_, block)| {
+                // an integer or-reduction of the comparisons: vectorised
+                let mut any = 0u32;
+                for &v in block.iter() {
+                    any |= u32::from(self.bad(v));
+                }
+                any != 0
+            })
             .and_then(|(b, block)| {
                 block
                     .iter()

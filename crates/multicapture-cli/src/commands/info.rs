@@ -103,7 +103,7 @@ struct FrameStats {
 
 /// Lanes of the per-row sums (independent accumulators the compiler
 /// can vectorise).
-const LANES: usize = 4;
+const LANES: usize = 8;
 
 /// [`FrameStats`] of a frame: rows in parallel, each summed in f64 over
 /// [`LANES`] lanes, the rows' sums added in row order (the same numbers
@@ -113,26 +113,33 @@ fn frame_stats(frame: ndarray::ArrayView2<f32>) -> FrameStats {
     let row_stats = |row: ndarray::ArrayView1<f32>| {
         let (mut lo, mut hi) = ([f32::INFINITY; LANES], [f32::NEG_INFINITY; LANES]);
         let (mut s, mut s2) = ([0.0f64; LANES], [0.0f64; LANES]);
-        let mut add = |l: usize, v: f32| {
-            lo[l] = lo[l].min(v);
-            hi[l] = hi[l].max(v);
-            let x = f64::from(v);
-            s[l] += x;
-            s2[l] += x * x;
-        };
-        match row.as_slice() {
-            Some(values) => {
-                let mut blocks = values.chunks_exact(LANES);
-                for block in &mut blocks {
-                    for (l, &v) in block.iter().enumerate() {
-                        add(l, v);
-                    }
-                }
-                for &v in blocks.remainder() {
-                    add(0, v);
-                }
+        let owned;
+        let values = match row.as_slice() {
+            Some(v) => v,
+            None => {
+                owned = row.to_vec();
+                &owned
             }
-            None => row.iter().for_each(|&v| add(0, v)),
+        };
+        let mut blocks = values.chunks_exact(LANES);
+        for block in &mut blocks {
+            let block: &[f32; LANES] = block.try_into().expect("chunks_exact gives LANES");
+            // the values are finite (checked on reading): plain comparisons
+            for l in 0..LANES {
+                let v = block[l];
+                lo[l] = if v < lo[l] { v } else { lo[l] };
+                hi[l] = if v > hi[l] { v } else { hi[l] };
+                let x = f64::from(v);
+                s[l] += x;
+                s2[l] += x * x;
+            }
+        }
+        for &v in blocks.remainder() {
+            lo[0] = lo[0].min(v);
+            hi[0] = hi[0].max(v);
+            let x = f64::from(v);
+            s[0] += x;
+            s2[0] += x * x;
         }
         FrameStats {
             lo: f64::from(lo.into_iter().fold(f32::INFINITY, f32::min)),
