@@ -14,6 +14,7 @@
 //! | `paper` | none, paper, oracle | the paper's `qModifier` + (2.2.15), faithful |
 
 use ndarray::{Array3, Array4, ArrayView4};
+use rayon::prelude::*;
 
 use crate::error::{Error, Result};
 use crate::estimate::fallback::{Choice, FallbackOptions, reconstruct_with_fallback};
@@ -253,7 +254,15 @@ pub fn reconstruct(
     )?;
     let out = reconstruct_unchecked(stack, truth_field, opts, progress)?;
     let image = &out.reconstruction.image_dv;
-    if let Some((idx, v)) = image.indexed_iter().find(|(_, v)| !v.is_finite()) {
+    let first_bad_row = image
+        .axis_iter(ndarray::Axis(0))
+        .into_par_iter()
+        .position_first(|row| row.iter().any(|v| !v.is_finite()));
+    if let Some((idx, v)) = first_bad_row.and_then(|r| {
+        let row = image.row(r);
+        let c = row.iter().position(|v| !v.is_finite())?;
+        Some(((r, c), row[c]))
+    }) {
         return Err(Error::InvalidStack(format!(
             "the estimate at (row, col) = {idx:?} is {v}: the stack's values and its sidecar's gain_e_per_dv give an image f32 cannot hold"
         )));

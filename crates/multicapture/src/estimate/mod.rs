@@ -153,10 +153,15 @@ pub fn reconstruct_pixels(
     let scale = n as f64 / meta.gain_e_per_dv;
     let maps = stack.maps();
 
+    // the maps an estimator does not report are allocated empty (rows of
+    // no pixels)
+    let has_variance = matches!(estimator, PixelEstimator::Liu | PixelEstimator::Blue);
+    let has_fit = estimator == PixelEstimator::Blue;
+    let width_if = |has: bool| if has { cols } else { 0 };
     let mut image = Array2::<f32>::zeros((rows, cols));
-    let mut variance = Array2::<f32>::zeros((rows, cols));
-    let mut chi2 = Array2::<f32>::zeros((rows, cols));
-    let mut dof = Array2::<u16>::zeros((rows, cols));
+    let mut variance = Array2::<f32>::zeros((rows, width_if(has_variance)));
+    let mut chi2 = Array2::<f32>::zeros((rows, width_if(has_fit)));
+    let mut dof = Array2::<u16>::zeros((rows, width_if(has_fit)));
     let mut kept = Array2::<u16>::zeros((rows, cols));
 
     progress.start(&format!("estimate ({})", estimator.name()), rows as u64);
@@ -174,7 +179,11 @@ pub fn reconstruct_pixels(
             let mut used = Vec::with_capacity(n);
             for col0 in (0..cols).step_by(rows::CHUNK) {
                 let width = rows::CHUNK.min(cols - col0);
-                chunk.load(stack, row, col0, width, saturation_e);
+                if estimator == PixelEstimator::First {
+                    chunk.load_first(stack, row, col0, width);
+                } else {
+                    chunk.load(stack, row, col0, width, saturation_e);
+                }
                 match estimator {
                     PixelEstimator::First => chunk_first(&chunk, dark_e, &mut outs),
                     PixelEstimator::Last => chunk_last(&chunk, dark_e, &mut outs),
@@ -188,10 +197,14 @@ pub fn reconstruct_pixels(
                     // flat-fielding: exact for one pixel's ramp (crate::pixel_maps)
                     let g = maps.response_at(row, col);
                     img[col] = (out.mu_e / g * scale) as f32;
-                    var[col] = (out.var_e2 / (g * g) * scale * scale) as f32;
-                    c2[col] = out.chi2 as f32;
-                    // kept <= n <= u16::MAX, checked above.
-                    df[col] = out.dof as u16;
+                    if has_variance {
+                        var[col] = (out.var_e2 / (g * g) * scale * scale) as f32;
+                    }
+                    if has_fit {
+                        c2[col] = out.chi2 as f32;
+                        // dof < kept <= n <= u16::MAX, checked above.
+                        df[col] = out.dof as u16;
+                    }
                     kp[col] = out.kept as u16;
                 }
             }

@@ -128,6 +128,25 @@ impl Chunk {
     }
 }
 
+impl Chunk {
+    /// Loads only what `first` reads of pixels `col0..col0 + width` of
+    /// `row`: the increment of capture 1 (the well at read 1), as
+    /// [`Chunk::load`] gives it; the other captures are not read.
+    pub(crate) fn load_first(
+        &mut self,
+        stack: &CaptureStack,
+        row: usize,
+        col0: usize,
+        width: usize,
+    ) {
+        debug_assert!(width <= CHUNK && self.n == stack.captures());
+        self.width = width;
+        let d = &mut self.d[..width];
+        stack.chunk_wells_e(1, row, col0, d);
+        self.well1[..width].copy_from_slice(d);
+    }
+}
+
 /// One pixel's estimate, electrons (dark removed): the output of a chunk.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub(crate) struct PixelBlue {
