@@ -151,7 +151,7 @@ pub fn reconstruct_pixels(
     let dark_e = meta.dark_current_e_per_s * meta.tau_s;
     let saturation_e = meta.saturation_e().unwrap_or(f64::INFINITY);
     let scale = n as f64 / meta.gain_e_per_dv;
-    let maps = stack.maps();
+    let response = stack.maps().response();
 
     // the maps an estimator does not report are allocated empty (rows of
     // no pixels)
@@ -170,7 +170,14 @@ pub fn reconstruct_pixels(
         .and(chi2.rows_mut())
         .and(dof.rows_mut())
         .and(kept.rows_mut())
-        .par_for_each(|row, mut img, mut var, mut c2, mut df, mut kp| {
+        .par_for_each(|row, img, var, c2, df, kp| {
+            // the rows of standard-layout arrays are contiguous
+            let slice = "a row of a standard-layout array";
+            let img = img.into_slice().expect(slice);
+            let var = var.into_slice().expect(slice);
+            let c2 = c2.into_slice().expect(slice);
+            let df = df.into_slice().expect(slice);
+            let kp = kp.into_slice().expect(slice);
             // Per-row scratch: a chunk of increments, its estimates, and one
             // pixel's usable increments (liu)
             let mut chunk = rows::Chunk::new(n);
@@ -192,20 +199,34 @@ pub fn reconstruct_pixels(
                         rows::blue_chunk(&chunk, dark_e, &noise, &mut blue, &mut outs)
                     }
                 }
-                for (j, out) in outs[..width].iter().enumerate() {
-                    let col = col0 + j;
-                    // flat-fielding: exact for one pixel's ramp (crate::pixel_maps)
-                    let g = maps.response_at(row, col);
-                    img[col] = (out.mu_e / g * scale) as f32;
-                    if has_variance {
-                        var[col] = (out.var_e2 / (g * g) * scale * scale) as f32;
+                let at = col0..col0 + width;
+                let outs = &outs[..width];
+                // flat-fielding: exact for one pixel's ramp (crate::pixel_maps)
+                let g = |j: usize| {
+                    response
+                        .as_ref()
+                        .map_or(1.0, |g| f64::from(g[[row, col0 + j]]))
+                };
+                for (j, (o, out)) in img[at.clone()].iter_mut().zip(outs).enumerate() {
+                    *o = (out.mu_e / g(j) * scale) as f32;
+                }
+                if has_variance {
+                    for (j, (o, out)) in var[at.clone()].iter_mut().zip(outs).enumerate() {
+                        let g = g(j);
+                        *o = (out.var_e2 / (g * g) * scale * scale) as f32;
                     }
-                    if has_fit {
-                        c2[col] = out.chi2 as f32;
+                }
+                if has_fit {
+                    for ((c, d), out) in
+                        c2[at.clone()].iter_mut().zip(&mut df[at.clone()]).zip(outs)
+                    {
+                        *c = out.chi2 as f32;
                         // dof < kept <= n <= u16::MAX, checked above.
-                        df[col] = out.dof as u16;
+                        *d = out.dof as u16;
                     }
-                    kp[col] = out.kept as u16;
+                }
+                for (k, out) in kp[at].iter_mut().zip(outs) {
+                    *k = out.kept as u16;
                 }
             }
             progress.inc(1);

@@ -102,25 +102,27 @@ impl Chunk {
             if k == 0 {
                 self.well1[..width].copy_from_slice(d);
             }
-            // the saturation test on the well; a non-destructive ramp ends
-            // at its first saturated read
+            // the saturation test on the well (a non-destructive ramp ends
+            // at its first saturated read) and, non-destructive, the
+            // increment well_k - well_{k-1} (well_0 = 0), in one pass
             let (before, usable) = self.usable.split_at_mut(k * CHUNK);
             let usable = &mut usable[..width];
-            if destructive || k == 0 {
+            let well_prev = &mut self.well_prev[..width];
+            if destructive {
                 for (u, &well) in usable.iter_mut().zip(d.iter()) {
                     *u = well < threshold;
                 }
-            } else {
-                let prev = &before[(k - 1) * CHUNK..(k - 1) * CHUNK + width];
-                for ((u, &well), &p) in usable.iter_mut().zip(d.iter()).zip(prev) {
-                    *u = p & (well < threshold);
+            } else if k == 0 {
+                for ((u, &well), p) in usable.iter_mut().zip(d.iter()).zip(well_prev) {
+                    *u = well < threshold;
+                    *p = well;
                 }
-            }
-            if !destructive {
-                // increment = well_k - well_{k-1}, well_0 = 0
-                for (x, p) in d.iter_mut().zip(&mut self.well_prev[..width]) {
+            } else {
+                let was_usable = &before[(k - 1) * CHUNK..(k - 1) * CHUNK + width];
+                for (((u, x), p), &was) in usable.iter_mut().zip(d).zip(well_prev).zip(was_usable) {
                     let well = *x;
-                    *x = if k == 0 { well } else { well - *p };
+                    *u = was & (well < threshold);
+                    *x = well - *p;
                     *p = well;
                 }
             }
@@ -160,6 +162,18 @@ pub(crate) struct PixelBlue {
     pub(crate) dof: usize,
     /// Increments used.
     pub(crate) kept: usize,
+}
+
+/// `if keep { new } else { old }` as a bitwise blend. Written as a select,
+/// the sweeps' `state = if keep { new } else { state }` lets the compiler
+/// drop the store where `keep` is false, and the vectorized loop then uses
+/// masked stores (`vmaskmovpd`), which on AMD processors cost about as
+/// much as the rest of the step together; the blend keeps every store
+/// unconditional. The same bits as the select.
+#[inline(always)]
+fn pick(keep: bool, new: f64, old: f64) -> f64 {
+    let mask = u64::from(keep).wrapping_neg();
+    f64::from_bits((new.to_bits() & mask) | (old.to_bits() & !mask))
 }
 
 /// The pilot pass's covariance factors, which depend on the captures and
@@ -362,8 +376,8 @@ fn pilot_pass(chunk: &Chunk, dark_e: f64, pilot: &PilotChain, st: &mut SweepStat
         for j in 0..w {
             let z = (d[j] - dark_e) - l * st.z[j];
             let score = st.score[j] + u * z * inv;
-            st.z[j] = if ok[j] { z } else { st.z[j] };
-            st.score[j] = if ok[j] { score } else { st.score[j] };
+            st.z[j] = pick(ok[j], z, st.z[j]);
+            st.score[j] = pick(ok[j], score, st.score[j]);
             st.len[j] += u32::from(ok[j]);
         }
     }
@@ -408,12 +422,12 @@ fn final_pass(chunk: &Chunk, dark_e: f64, noise: &ReadNoise, st: &mut SweepState
             let score = st.score[j] + u * z * inv;
             let quad = st.quad[j] + z * z * inv;
             let keep = ok[j];
-            st.inv[j] = if keep { inv } else { st.inv[j] };
-            st.u[j] = if keep { u } else { st.u[j] };
-            st.z[j] = if keep { z } else { st.z[j] };
-            st.info[j] = if keep { info } else { st.info[j] };
-            st.score[j] = if keep { score } else { st.score[j] };
-            st.quad[j] = if keep { quad } else { st.quad[j] };
+            st.inv[j] = pick(keep, inv, st.inv[j]);
+            st.u[j] = pick(keep, u, st.u[j]);
+            st.z[j] = pick(keep, z, st.z[j]);
+            st.info[j] = pick(keep, info, st.info[j]);
+            st.score[j] = pick(keep, score, st.score[j]);
+            st.quad[j] = pick(keep, quad, st.quad[j]);
         }
     }
 }
@@ -435,8 +449,8 @@ fn destructive_passes(chunk: &Chunk, dark_e: f64, noise: &ReadNoise, st: &mut Sw
         for j in 0..w {
             let x = d[j] - dark_e;
             let (sum, sum2) = (st.z[j] + x, st.quad[j] + x * x);
-            st.z[j] = if ok[j] { sum } else { st.z[j] };
-            st.quad[j] = if ok[j] { sum2 } else { st.quad[j] };
+            st.z[j] = pick(ok[j], sum, st.z[j]);
+            st.quad[j] = pick(ok[j], sum2, st.quad[j]);
             st.len[j] += u32::from(ok[j]);
         }
     }

@@ -155,6 +155,14 @@ impl NpyDtype {
         }
     }
 
+    /// Whether the elements are f32 in the machine's byte order: their
+    /// bytes are the values, read with no conversion.
+    fn is_native_f32(self) -> bool {
+        self == NpyDtype::F32 {
+            big_endian: cfg!(target_endian = "big"),
+        }
+    }
+
     /// Converts the raw elements in `bytes` into `out` (as many as `out`
     /// holds): float64 rounded to the nearest f32, the integers exactly.
     fn convert(self, bytes: &[u8], out: &mut [f32]) {
@@ -294,8 +302,19 @@ fn read_exact_at(file: &File, mut buf: &mut [u8], mut offset: u64) -> std::io::R
     Ok(())
 }
 
+/// The bytes of `values`, to read into.
+fn f32_bytes_mut(values: &mut [f32]) -> &mut [u8] {
+    let len = std::mem::size_of_val(values);
+    // SAFETY: the bytes are those of `values` (same pointer, `len` bytes,
+    // borrowed mutably for as long as `values` is); u8 has alignment 1; an
+    // f32 has no padding and every bit pattern is a valid f32, so whatever
+    // is written to the bytes leaves valid values.
+    unsafe { std::slice::from_raw_parts_mut(values.as_mut_ptr().cast::<u8>(), len) }
+}
+
 /// Reads the data of an opened `.npy` straight into the f32 array's own
-/// buffer, blocks in parallel, each converted from the file's type and
+/// buffer, blocks in parallel, each converted from the file's type (f32 in
+/// the machine's byte order is read as it is) and
 /// handed to `check` (which returns the index of a bad value in the
 /// block, if any) while it is in cache. Returns the array in C order and
 /// the C-order index of the first value `check` refused. A Fortran-order
@@ -315,10 +334,16 @@ fn read_npy_values(
         .par_chunks_mut(NPY_BLOCK)
         .enumerate()
         .map_init(Vec::new, |bytes: &mut Vec<u8>, (b, out)| {
-            bytes.resize(out.len() * item, 0);
             let offset = npy.data_start + (b * NPY_BLOCK * item) as u64;
-            read_exact_at(&npy.file, bytes, offset).map_err(|e| Error::io(path, e))?;
-            npy.dtype.convert(bytes, out);
+            if npy.dtype.is_native_f32() {
+                // no conversion: the file's bytes go straight into the array
+                read_exact_at(&npy.file, f32_bytes_mut(out), offset)
+                    .map_err(|e| Error::io(path, e))?;
+            } else {
+                bytes.resize(out.len() * item, 0);
+                read_exact_at(&npy.file, bytes, offset).map_err(|e| Error::io(path, e))?;
+                npy.dtype.convert(bytes, out);
+            }
             Ok(check.and_then(|c| c(out)).map(|i| b * NPY_BLOCK + i))
         })
         .collect::<Result<Vec<Option<usize>>>>()?
