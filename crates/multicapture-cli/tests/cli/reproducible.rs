@@ -61,36 +61,45 @@ fn same_seed_same_bytes_on_any_thread_count() {
         "seed 4 gave the same data as seed 3"
     );
 
-    // The reconstruction is deterministic across thread counts too.
-    let mut outputs = Vec::new();
-    for threads in ["1", "2"] {
-        let out = format!("r{threads}.npy");
-        let var = format!("v{threads}.npy");
-        let mut cmd = command(
-            d,
-            &[
-                "reconstruct",
-                "a.npy",
-                "--motion",
-                "paper",
-                "--quiet",
-                "--out",
-                &out,
-                "--variance",
-                &var,
-            ],
+    // The reconstructions are deterministic across thread counts too.
+    for motion_estimator in [
+        ["--motion", "paper"],
+        ["--motion", "none"],
+        ["--estimator", "first"],
+        ["--estimator", "blue"],
+    ] {
+        let [a, b] =
+            ["1", "2"].map(|threads| reconstruct_bytes(d, "a.npy", &motion_estimator, threads));
+        assert!(
+            a == b,
+            "reconstruct {motion_estimator:?} differs between 1 and 2 threads"
         );
-        cmd.env("RAYON_NUM_THREADS", threads);
-        assert!(cmd.status().unwrap().success());
-        outputs.push((
-            std::fs::read(d.join(&out)).unwrap(),
-            std::fs::read(d.join(&var)).unwrap(),
-        ));
     }
+    // ... and they are not all the same image (so the comparison can fail)
+    let none = reconstruct_bytes(d, "a.npy", &["--motion", "none"], "2");
+    let first = reconstruct_bytes(d, "a.npy", &["--estimator", "first"], "2");
+    assert!(none.0 != first.0, "blue and first gave the same image");
+}
+
+/// The image and variance files `reconstruct STACK ARGS` writes with
+/// `threads` threads (variance empty where the estimator reports none).
+fn reconstruct_bytes(dir: &Path, stack: &str, args: &[&str], threads: &str) -> (Vec<u8>, Vec<u8>) {
+    let (out, var) = (format!("r{threads}.npy"), format!("v{threads}.npy"));
+    let _ = std::fs::remove_file(dir.join(&var));
+    let mut all = vec!["reconstruct", stack, "--quiet", "--out", &out];
+    all.extend(args);
+    let first = args.contains(&"first");
+    if !first {
+        all.extend(["--variance", &var]);
+    }
+    let mut cmd = command(dir, &all);
+    cmd.env("RAYON_NUM_THREADS", threads);
     assert!(
-        outputs[0] == outputs[1],
-        "reconstruct differs between 1 and 2 threads"
+        cmd.status().unwrap().success(),
+        "reconstruct {args:?} failed"
     );
+    let read = |name: &str| std::fs::read(dir.join(name)).unwrap();
+    (read(&out), if first { Vec::new() } else { read(&var) })
 }
 
 #[test]
