@@ -70,6 +70,32 @@ pub enum Error {
         /// The limit, for people.
         limit: String,
     },
+    /// A camera raw file, in a build without the `raw` cargo feature
+    /// ([`crate::io::raw`]).
+    #[error(
+        "{path}: a camera raw file; this build of multicapture reads raw files only with the `raw` cargo feature: rebuild with `--features raw` (see docs/raw.md)"
+    )]
+    RawFeatureOff {
+        /// The raw file.
+        path: PathBuf,
+    },
+    /// The files of a raw burst differ in something one stack must share
+    /// ([`crate::io::raw::read_raw_burst`]).
+    #[error(
+        "{path}: {what} is {found}, but {first} has {expected}; every file of a raw burst must have the same {what}"
+    )]
+    BurstMismatch {
+        /// The file that differs.
+        path: PathBuf,
+        /// The burst's first file.
+        first: PathBuf,
+        /// What differs (`size`, `layout`, `black level`, ...).
+        what: &'static str,
+        /// Its value in `path`.
+        found: String,
+        /// Its value in `first`.
+        expected: String,
+    },
     /// A name (chart, estimator, motion model, ...) is not one we know.
     #[error("unknown {what} '{name}'; valid: {valid}")]
     Unknown {

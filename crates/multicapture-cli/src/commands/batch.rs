@@ -193,6 +193,7 @@ fn job(stack: &Path, dir: &Path, format: &str, write: &[String]) -> Job {
     };
     Job {
         stack: stack.to_path_buf(),
+        burst: Vec::new(),
         out: dir.join(format!("{stem}.{format}")),
         variance: beside("variance"),
         chi2: beside("chi2"),

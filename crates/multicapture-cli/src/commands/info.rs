@@ -10,7 +10,9 @@ use anyhow::Result;
 #[derive(clap::Args)]
 pub struct Args {
     /// The stack: NAME.npy (sidecar NAME.json beside it), NAME.json, a
-    /// multi-page TIFF or a folder of frames (these two need --meta).
+    /// multi-page TIFF or a folder of frames (these two need --meta), or
+    /// camera raw files (a .dng, .kdc, ... file or a folder of a burst; in
+    /// a build with `--features raw`).
     pub stack: PathBuf,
     /// Sidecar to use instead of the one beside the stack.
     #[arg(long, value_name = "FILE.json")]
@@ -20,7 +22,96 @@ pub struct Args {
 /// Runs `info`.
 pub fn run(args: Args) -> Result<()> {
     let mut out = std::io::stdout().lock();
+    if multicapture::io::raw::is_raw_input(&args.stack) {
+        return raw_info(&mut out, &args);
+    }
     let loaded = super::read_stack_with_meta(&args.stack, args.meta.as_deref())?;
+    print_stack(&mut out, &loaded)
+}
+
+/// `info` of camera raw files: what each holds, then the stack they make
+/// (a burst), or why one file alone makes none.
+fn raw_info(out: &mut impl Write, args: &Args) -> Result<()> {
+    use multicapture::io::raw;
+    let frames = raw::describe(&args.stack)?;
+    for f in &frames {
+        print_raw_frame(out, f)?;
+    }
+    let why_not = match frames[0].layout.stack_cfa() {
+        Err(why) => Some(why),
+        Ok(_) if frames.len() == 1 => Some(
+            "one raw file is one capture, and a stack needs at least 2: give the files of a burst (a folder of them)".to_string(),
+        ),
+        Ok(_) => None,
+    };
+    if let Some(why) = why_not {
+        writeln!(out, "not a stack: {why}")?;
+        return Ok(());
+    }
+    let loaded = super::read_stack_as(&args.stack, args.meta.as_deref(), true)?;
+    if let Some(info) = &loaded.raw {
+        writeln!(
+            out,
+            "a destructive burst of {} captures; gain and read noise: {}",
+            info.frames.len(),
+            info.noise_numbers
+        )?;
+    }
+    if !loaded.uncalibrated.is_empty() {
+        writeln!(
+            out,
+            "{} below: placeholders (unknown)",
+            loaded.uncalibrated.join(" and ")
+        )?;
+    }
+    print_stack(out, &loaded)
+}
+
+/// One raw file's description.
+fn print_raw_frame(out: &mut impl Write, f: &multicapture::io::raw::RawFrameInfo) -> Result<()> {
+    let opt = |v: Option<String>| v.unwrap_or_else(|| "not given".to_string());
+    writeln!(out, "{}: {}", f.path.display(), f.camera)?;
+    writeln!(
+        out,
+        "  {} x {} pixels (active area at row {}, col {}), {}",
+        f.rows, f.cols, f.offset.0, f.offset.1, f.layout
+    )?;
+    writeln!(
+        out,
+        "  black level {:?} DV ({}x{} pattern), white level {} DV, {} bits per sample ({})",
+        f.black_dv,
+        f.black_pattern.0,
+        f.black_pattern.1,
+        f.white_dv,
+        f.bits_per_sample,
+        if f.integer { "integer" } else { "float" }
+    )?;
+    writeln!(
+        out,
+        "  exposure {}, {}, taken {}",
+        opt(f.exposure_s.map(|t| format!("{t} s"))),
+        opt(f.iso.map(|i| format!("ISO {i}"))),
+        opt(f.taken.clone())
+    )?;
+    match f.noise_profile {
+        Some(n) => writeln!(
+            out,
+            "  noise profile (DNG NoiseProfile): gain {:.4} e-/DV, read noise {:.3} e-",
+            n.gain_e_per_dv, n.read_noise_e
+        )?,
+        None => writeln!(
+            out,
+            "  no noise profile (gain and read noise not in the file)"
+        )?,
+    }
+    Ok(())
+}
+
+/// `info` of a stack that has been read.
+fn print_stack(
+    out: &mut impl Write,
+    loaded: &multicapture::io::stack_file::LoadedStack,
+) -> Result<()> {
     let stack = &loaded.stack;
     let (frames, rows, cols) = stack.data().dim();
     writeln!(

@@ -16,7 +16,10 @@ use crate::progress::TerminalProgress;
 pub struct Args {
     /// The stack: NAME.npy (sidecar NAME.json beside it), NAME.json, an
     /// up-the-ramp NAME.fits, a multi-page TIFF or a folder of frames (these
-    /// two need --meta). With
+    /// two need --meta), or a camera raw burst: a folder of raw files or
+    /// several of them (.dng, .kdc, ...; in a build with `--features raw`;
+    /// --meta then gives the numbers the files lack, such as gain_e_per_dv
+    /// and read_noise_e). With
     /// --out-dir: any number of stacks, each a NAME.npy, a glob of them
     /// ('runs/*.npy', quoted; wildcards * and ? in the file name) or a
     /// folder (its NAME.npy files with a NAME.json beside them).
@@ -131,14 +134,19 @@ pub fn run(args: Args) -> Result<()> {
     if let Some(dir) = &args.out_dir {
         return batch::run(&args, dir, &opts);
     }
-    let [stack] = args.stacks.as_slice() else {
-        bail!(
-            "{} stacks given with --out; give one, or several with --out-dir DIR",
-            args.stacks.len()
-        );
+    // several raw files with --out: the frames of one burst
+    let is_raw_file = |p: &PathBuf| !p.is_dir() && multicapture::io::raw::has_raw_extension(p);
+    let (stack, burst) = match args.stacks.as_slice() {
+        [one] => (one, Vec::new()),
+        many if many.iter().all(is_raw_file) => (&many[0], many.to_vec()),
+        many => bail!(
+            "{} stacks given with --out; give one (or the raw files of one burst), or several with --out-dir DIR",
+            many.len()
+        ),
     };
     let job = Job {
         stack: stack.clone(),
+        burst,
         out: args.out.clone().context("--out or --out-dir is required")?,
         variance: args.variance.clone(),
         chi2: args.chi2.clone(),
@@ -179,6 +187,9 @@ pub fn run(args: Args) -> Result<()> {
 pub struct Job {
     /// The stack (as the positional argument of single mode).
     pub stack: PathBuf,
+    /// The raw files of one burst, when several were given (`stack` is the
+    /// first); empty otherwise.
+    pub burst: Vec<PathBuf>,
     /// The image.
     pub out: PathBuf,
     /// `--variance`.
@@ -236,6 +247,7 @@ pub fn run_one(
     if job.stack.is_file() {
         inputs.extend(paths::stack_files(&job.stack.with_extension("npy")));
     }
+    inputs.extend(job.burst.iter().cloned());
     inputs.extend(meta.map(Path::to_path_buf));
     let input_refs: Vec<&Path> = inputs.iter().map(|p| p.as_path()).collect();
     paths::check_outputs(&input_refs, &outputs)?;
@@ -251,7 +263,11 @@ pub fn run_one(
     }
 
     let load_started = std::time::Instant::now();
-    let mut loaded = super::read_stack_as(&job.stack, meta, calibrate)?;
+    let mut loaded = if job.burst.is_empty() {
+        super::read_stack_as(&job.stack, meta, calibrate)?
+    } else {
+        multicapture::io::raw::read_raw_burst(&job.burst, meta, calibrate)?
+    };
     let load_s = load_started.elapsed().as_secs_f64();
     let mut calibration_notes = Vec::new();
     if !loaded.uncalibrated.is_empty() {
@@ -416,6 +432,10 @@ fn calibrate_in_place(loaded: &mut multicapture::io::stack_file::LoadedStack) ->
             "--calibrate: the stack does not tell its {field} ({}); measure it with `multicapture calibrate` on flat and dark series",
             cal.notes.join("; ")
         );
+    }
+    // a raw file's white level is the full well at whatever the gain is
+    if let Some(raw) = loaded.raw.as_ref().filter(|r| r.full_well_from_white) {
+        meta.full_well_e = Some(raw.full_well_e(meta.gain_e_per_dv));
     }
     for other in &mut loaded.other_integrations {
         other.set_meta(meta.clone())?;

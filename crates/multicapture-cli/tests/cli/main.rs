@@ -15,5 +15,6 @@ mod guards;
 mod happy;
 mod help;
 mod inputs;
+mod raw;
 mod reproducible;
 mod util;

@@ -13,6 +13,8 @@
 //! - [`fits`]: a small FITS reader and writer (primary and image HDUs), and
 //!   [`ramp_fits`]: up-the-ramp stacks in FITS (JWST-style 4-D ramps in, the
 //!   rate image and its variance out);
+//! - [`raw`]: camera raw files (DNG and vendor formats) as destructive
+//!   stacks, with the `raw` cargo feature (`docs/raw.md`);
 //! - [`atomic`]: every write goes to a temporary file in the target's folder,
 //!   is synced, and is renamed into place, so a failed write never leaves a
 //!   partial file.
@@ -23,6 +25,7 @@ pub mod atomic;
 pub mod fits;
 pub mod image_file;
 pub mod ramp_fits;
+pub mod raw;
 pub mod stack_file;
 
 use std::cmp::Ordering;

@@ -74,6 +74,9 @@ pub struct LoadedStack {
     /// An up-the-ramp FITS file's integrations after the first (which is
     /// [`LoadedStack::stack`]), each a stack with the same sidecar.
     pub other_integrations: Vec<CaptureStack<'static>>,
+    /// For a stack read from camera raw files ([`super::raw`]): what each
+    /// file held and where the gain and read noise come from.
+    pub raw: Option<super::raw::RawStackInfo>,
 }
 
 impl LoadedStack {
@@ -147,7 +150,7 @@ pub fn is_fits_extension(ext: &str) -> bool {
     matches!(ext, "fits" | "fit" | "fts")
 }
 
-const STACK_INPUTS: &str = "NAME.npy, NAME.json, an up-the-ramp NAME.fits, a multi-page .tif/.tiff, or a folder of .png/.tif/.tiff frames";
+const STACK_INPUTS: &str = "NAME.npy, NAME.json, an up-the-ramp NAME.fits, a multi-page .tif/.tiff, a folder of .png/.tif/.tiff frames, or camera raw files (.dng, ...; a folder of a burst)";
 
 /// Reads a stack.
 ///
@@ -177,6 +180,9 @@ pub fn read_stack_uncalibrated(path: &Path, meta: Option<&Path>) -> Result<Loade
 }
 
 fn read_stack_as(path: &Path, meta: Option<&Path>, uncalibrated: bool) -> Result<LoadedStack> {
+    if super::raw::is_raw_input(path) {
+        return super::raw::read_raw_stack(path, meta, uncalibrated);
+    }
     // A missing data file is reported as such, not as a missing sidecar beside it.
     if matches!(
         extension(path).as_str(),
@@ -334,6 +340,7 @@ fn read_stack_as(path: &Path, meta: Option<&Path>, uncalibrated: bool) -> Result
         missing_motion_field: None,
         uncalibrated: missing,
         other_integrations,
+        raw: None,
     };
     let Some(t) = truth_section else {
         return Ok(loaded);
