@@ -22,10 +22,12 @@
 # stage, so the scene is a photograph resampled to the size (SCENE may be
 # any `simulate --scene`, e.g. chart:dead-leaves or photo.png; it is
 # given @ROWSxCOLS). The stack is simulated once into a temporary folder
-# (deleted at the end), then each command runs 3 times (page cache warm)
-# under /usr/bin/time; the table gives the median wall time, its ratio to
+# (deleted at the end), then each command runs REPS (default 3) times
+# (page cache warm; wall time from bash's clock, peak memory from
+# /usr/bin/time); the table gives the median wall time, its ratio to
 # the median `cat`, and the largest peak resident memory over the file's
-# size. Build first: cargo build --release -p multicapture-cli.
+# size (AUTO=0 leaves out auto + blue, the longest by far). Build first:
+# cargo build --release -p multicapture-cli.
 set -euo pipefail
 GRID=0
 if [[ "${1:-}" == grid ]]; then GRID=1; shift; fi
@@ -120,5 +122,7 @@ read -r t kb < <(runs "$BIN" reconstruct "$DIR/s.npy" --estimator first --out "$
 row "reconstruct --estimator first" "$t" "$kb"
 read -r t kb < <(runs "$BIN" reconstruct "$DIR/s.npy" --motion none --out "$DIR/o.npy" --quiet)
 row "reconstruct --motion none (blue)" "$t" "$kb"
-read -r t kb < <(runs "$BIN" reconstruct "$DIR/s.npy" --out "$DIR/o.npy" --quiet)
-row "reconstruct (auto + blue)" "$t" "$kb"
+if [[ "${AUTO:-1}" != 0 ]]; then
+    read -r t kb < <(runs "$BIN" reconstruct "$DIR/s.npy" --out "$DIR/o.npy" --quiet)
+    row "reconstruct (auto + blue)" "$t" "$kb"
+fi
