@@ -580,6 +580,7 @@ pub(crate) fn register(
         // level), as applied and as Gauss-Newton gave it
         let mut previous: Option<[(f64, f64); 4]> = None;
         let mut previous_raw: Option<[(f64, f64); 4]> = None;
+        let mut previous_z2: Option<f64> = None;
         for _ in 0..iterations {
             let Some((mut step, h, step_z2)) = gauss_newton_step(tl, im, level, noise, &v, s)
             else {
@@ -617,7 +618,7 @@ pub(crate) fn register(
             });
             if reverses {
                 step = step.scaled(0.5);
-            } else if level > 0
+            } else if (level > 0 || steady_finest(step_z2, previous_z2))
                 && let (Some(raw0), Some(applied0)) = (previous_raw, previous)
             {
                 // A coarse level's template gradients (central differences
@@ -629,8 +630,9 @@ pub(crate) fn register(
                 // `q = kappa (x* - x)`, two of them give
                 // `kappa = (q0 - q1) . a0 / |a0|^2` for the step `a0`
                 // applied between, and `q1 / kappa` is the step to `x*`.
-                // (The finest level keeps its plain steps: there the
-                // gradients match and the fit is the estimate.)
+                // (The finest level rescales only steady undershoots,
+                // [`FINEST_UNDERSHOOT`]: there the gradients usually match
+                // and the fit is the estimate.)
                 let (num, den) = (0..4).fold((0.0, 0.0), |(num, den), i| {
                     let (q0, q1, a) = (raw0[i], corners[i], applied0[i]);
                     (
@@ -639,7 +641,12 @@ pub(crate) fn register(
                     )
                 });
                 let kappa = num / den;
-                if (STEP_GAIN_RANGE.0..=STEP_GAIN_RANGE.1).contains(&kappa) {
+                let range = if level > 0 {
+                    STEP_GAIN_RANGE
+                } else {
+                    (STEP_GAIN_RANGE.0, FINEST_UNDERSHOOT)
+                };
+                if (range.0..=range.1).contains(&kappa) {
                     step = step.scaled(1.0 / kappa);
                     let longest = longest_corner_motion(&step, half);
                     if longest > 1.0 {
@@ -648,6 +655,7 @@ pub(crate) fn register(
                 }
             }
             previous_raw = Some(corners);
+            previous_z2 = Some(step_z2).filter(|_| longest <= 1.0);
             previous = Some(CORNERS.map(|(sr, sc)| step.apply(sr * half.0, sc * half.1)));
             let mut next = Affine {
                 a: [
@@ -708,6 +716,28 @@ pub(crate) struct Registration {
 /// extrapolation of steady undershoots, and overshoots short of the
 /// two-cycle (`kappa = 2`) that the reversal test closes.
 const STEP_GAIN_RANGE: (f64, f64) = (0.25, 1.9);
+
+/// The finest level's Gauss-Newton steps are rescaled by their measured
+/// gain (as a coarse level's are, [`register`]) only where they undershoot
+/// steadily, `kappa` at most this. On real video only part of the image
+/// moves with the model (and the robust weights change as the warp moves),
+/// so a step recovers only part of the distance to the optimum and the
+/// iterations creep to the iteration limit (steps contracting by 0.5-0.7
+/// each on `reproduce robustness`'s davis_tennis). Where the model holds,
+/// `kappa` is near 1 and the plain steps are kept.
+const FINEST_UNDERSHOOT: f64 = 0.8;
+
+/// ... and only between two unclamped steps of at least this many squared
+/// standard deviations (`d' H d`): far from the optimum the steps are the
+/// loss's slope, not its noise, so their ratio is the gain.
+const FINEST_STEADY_STEP_Z2: f64 = 4.0;
+
+/// Whether two consecutive finest-level steps are large enough to measure
+/// their gain ([`FINEST_STEADY_STEP_Z2`]; `previous_z2` is `None` after a
+/// clamped step).
+fn steady_finest(step_z2: f64, previous_z2: Option<f64>) -> bool {
+    step_z2 > FINEST_STEADY_STEP_Z2 && previous_z2.is_some_and(|z2| z2 > FINEST_STEADY_STEP_Z2)
+}
 
 /// The largest motion (pixels of the level) that the step `step` gives a
 /// corner of a level of half-size `half`.
