@@ -84,28 +84,7 @@ pub fn is_raw_input(path: &Path) -> bool {
 /// in natural order of their names ([`super::natural_cmp`]): the frames of
 /// a burst. Other files in the folder are ignored.
 pub fn raw_files_in(dir: &Path) -> Result<Vec<PathBuf>> {
-    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
-        .map_err(|e| Error::io(dir, e))?
-        .map(|e| e.map(|e| e.path()).map_err(|e| Error::io(dir, e)))
-        .collect::<Result<Vec<_>>>()?
-        .into_iter()
-        .filter(|p| {
-            let hidden = p
-                .file_name()
-                .is_some_and(|n| n.to_string_lossy().starts_with('.'));
-            !hidden && p.is_file() && has_raw_extension(p)
-        })
-        .collect();
-    files.sort_by(|a, b| {
-        let name = |p: &PathBuf| {
-            p.file_name()
-                .unwrap_or_default()
-                .to_string_lossy()
-                .into_owned()
-        };
-        super::natural_cmp(&name(a), &name(b))
-    });
-    Ok(files)
+    super::stack_file::files_in_natural_order(dir, has_raw_extension)
 }
 
 /// The files of a raw input: the file itself, or a folder's raw files.

@@ -603,7 +603,10 @@ pub fn stacks_in_folder(dir: &Path) -> Result<Vec<PathBuf>> {
 
 /// The files of `dir` that `keep` accepts, hidden ones skipped, in natural
 /// order of their names.
-fn files_in_natural_order(dir: &Path, keep: impl Fn(&Path) -> bool) -> Result<Vec<PathBuf>> {
+pub(crate) fn files_in_natural_order(
+    dir: &Path,
+    keep: impl Fn(&Path) -> bool,
+) -> Result<Vec<PathBuf>> {
     let mut files = Vec::new();
     for entry in std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))? {
         let entry = entry.map_err(|e| Error::io(dir, e))?;

@@ -638,4 +638,114 @@ mod tests {
         let e = describe(&dir.path().join("missing.dng")).unwrap_err();
         assert!(matches!(e, Error::Io { .. }), "{e}");
     }
+
+    /// Writes `data` (the template's size and pattern) as an uncompressed
+    /// CFA DNG with black level `black`, exposure `tau` (1/100 s) and the
+    /// NoiseProfile `(s, o)`, with rawler's DNG writer.
+    fn write_dng(path: &Path, template: &RawImage, data: Vec<u16>, black: u16, noise: [f64; 2]) {
+        use rawler::dng::writer::DngWriter;
+        use rawler::dng::{CropMode, DNG_VERSION_V1_4, DngCompression, DngPhotometricConversion};
+        use rawler::formats::tiff::Rational;
+        use rawler::rawimage::BlackLevel;
+        use rawler::tags::ExifTag;
+        let mut image = template.clone();
+        image.data = RawImageData::Integer(data);
+        image.blacklevel = BlackLevel::new(&[black], 1, 1, 1);
+        let file = std::io::BufWriter::new(std::fs::File::create(path).unwrap());
+        let mut dng = DngWriter::new(file, DNG_VERSION_V1_4).unwrap();
+        dng.load_base_tags(&image).unwrap();
+        dng.exif_ifd_mut()
+            .add_tag(ExifTag::ExposureTime, Rational::new(1, 100));
+        let mut raw = dng.subframe(0);
+        raw.raw_image(
+            &image,
+            CropMode::None,
+            DngCompression::Uncompressed,
+            DngPhotometricConversion::Original,
+            1,
+        )
+        .unwrap();
+        raw.ifd_mut().add_tag(DngTag::NoiseProfile, &noise[..]);
+        raw.finalize().unwrap();
+        dng.close().unwrap();
+    }
+
+    /// A static burst of the DC50 scene through a sensor of known gain and
+    /// read noise, written as DNGs with the matching NoiseProfile: the
+    /// stack takes the numbers from the tag, subtracts the black level,
+    /// and a photon-transfer calibration of the frames finds the same
+    /// numbers.
+    #[test]
+    #[ignore = "needs ../shared/data/raw"]
+    fn dngs_with_a_noise_profile_give_their_gain_and_read_noise() {
+        use rand::SeedableRng;
+        use rand_distr::{Distribution, Normal, Poisson};
+        let (template, _) = decode(&kdc(), false).unwrap();
+        let RawImageData::Integer(scene) = &template.data else {
+            panic!("the DC50 decodes to integers")
+        };
+        let (gain, read, black, white) = (0.5f64, 4.0f64, 64u16, 16383u16);
+        let range = f64::from(white - black);
+        let s = 1.0 / (gain * range);
+        let noise = [s, (read * s) * (read * s)];
+        let dir = tempfile::tempdir().unwrap();
+        let mut rng = rand::rngs::StdRng::seed_from_u64(20);
+        let normal = Normal::new(0.0, read).unwrap();
+        let files: Vec<PathBuf> = (1..=6)
+            .map(|k| {
+                // the scene at 60% of its level, so little of it clips
+                let data = scene
+                    .iter()
+                    .map(|&v| {
+                        let mean_e = 0.6 * f64::from(v) * gain + 1.0;
+                        let e = Poisson::new(mean_e).unwrap().sample(&mut rng)
+                            + normal.sample(&mut rng);
+                        (e / gain + f64::from(black))
+                            .round()
+                            .clamp(0.0, f64::from(white)) as u16
+                    })
+                    .collect();
+                let p = dir.path().join(format!("f{k}.dng"));
+                write_dng(&p, &template, data, black, noise);
+                p
+            })
+            .collect();
+        let loaded = super::super::read_raw_burst(&files, None, false).unwrap();
+        let m = loaded.stack.meta();
+        assert!(
+            (m.gain_e_per_dv / gain - 1.0).abs() < 1e-9,
+            "{}",
+            m.gain_e_per_dv
+        );
+        assert!(
+            (m.read_noise_e / read - 1.0).abs() < 1e-9,
+            "{}",
+            m.read_noise_e
+        );
+        assert_eq!(m.tau_s, 0.01);
+        assert_eq!(m.full_well_e, Some(range * gain));
+        assert_eq!(m.cfa, Some(Cfa::Grbg));
+        assert!(
+            !m.adc_clips,
+            "black 64: the top code is not the white level"
+        );
+        let raw = loaded.raw.as_ref().unwrap();
+        assert_eq!(raw.noise_numbers, NoiseNumbers::NoiseProfile);
+        // the black level is subtracted: the frames' mean is the scene's
+        let f = loaded.stack.frame(1);
+        let mean = f.iter().map(|&v| f64::from(v)).sum::<f64>() / f.len() as f64;
+        let want = 0.6 * 2768.9 + 1.0 / gain;
+        assert!((mean / want - 1.0).abs() < 0.01, "{mean} vs {want}");
+        // the photon transfer of the burst itself
+        let cal = crate::calibrate::calibrate(
+            &[(&loaded.stack, crate::calibrate::Role::Scene)],
+            &crate::calibrate::CalibrateOptions::default(),
+        )
+        .unwrap();
+        let g = cal.summary.gain_e_per_dv.unwrap();
+        let r = cal.summary.read_noise_e.unwrap();
+        eprintln!("photon transfer of the DNG burst: gain {g} e-/DV, read noise {r} e-");
+        assert!((g / gain - 1.0).abs() < 0.03, "gain {g} for {gain}");
+        assert!((r / read - 1.0).abs() < 0.15, "read noise {r} for {read}");
+    }
 }
