@@ -209,9 +209,18 @@ fn step_wedge(rows: usize, cols: usize) -> Array2<f64> {
 /// centres are uniform over the chart widened by `rmax` on every side so the
 /// borders are as covered as the middle; levels are uniform on `[0, 255]`. A
 /// pixel belongs to a disk when its centre is within the radius.
+///
+/// Each row keeps the range of columns that may still be uncovered, and a
+/// disk scans only that part of its box: the late, large disks behind
+/// everything would otherwise scan millions of covered pixels each at a
+/// sensor's size. Pixels outside the range are covered, so the image is the
+/// same.
 fn dead_leaves(rows: usize, cols: usize) -> Array2<f64> {
     let mut img = Array2::<f64>::from_elem((rows, cols), f64::NAN);
     let mut uncovered = rows * cols;
+    // per row: every pixel outside `open_from[r]..open_to[r]` is covered
+    let mut open_from = vec![0usize; rows];
+    let mut open_to = vec![cols; rows];
     let mut rng = StdRng::seed_from_u64(DEAD_LEAVES_SEED);
     let rmax = (rows.min(cols) as f64 / 2.0).max(DEAD_LEAVES_RMIN);
     let a = DEAD_LEAVES_RMIN.powi(-2);
@@ -233,15 +242,26 @@ fn dead_leaves(rows: usize, cols: usize) -> Array2<f64> {
         }
         let (r1, c1) = (r1 as usize, c1 as usize);
         for r in r0..=r1 {
+            let (from, to) = (open_from[r].max(c0), open_to[r].min(c1 + 1));
+            if from >= to {
+                continue;
+            }
             let dy = r as f64 + 0.5 - cy;
             let mut row = img.row_mut(r);
-            for c in c0..=c1 {
+            for c in from..to {
                 let dx = c as f64 + 0.5 - cx;
                 let px = &mut row[c];
                 if px.is_nan() && dy * dy + dx * dx <= radius * radius {
                     *px = level;
                     uncovered -= 1;
                 }
+            }
+            let (f, t) = (&mut open_from[r], &mut open_to[r]);
+            while *f < *t && !row[*f].is_nan() {
+                *f += 1;
+            }
+            while *t > *f && !row[*t - 1].is_nan() {
+                *t -= 1;
             }
         }
     }
@@ -333,6 +353,48 @@ mod tests {
         let big = Chart::DeadLeaves.render_at(600, 800);
         let mean = big.mean().unwrap();
         assert!((60.0..195.0).contains(&mean), "mean level {mean}");
+    }
+
+    /// The dead-leaves painting without the rows' open ranges: every disk
+    /// scans its whole box.
+    fn dead_leaves_scanning_whole_boxes(rows: usize, cols: usize) -> Array2<f64> {
+        let mut img = Array2::<f64>::from_elem((rows, cols), f64::NAN);
+        let mut uncovered = rows * cols;
+        let mut rng = StdRng::seed_from_u64(DEAD_LEAVES_SEED);
+        let rmax = (rows.min(cols) as f64 / 2.0).max(DEAD_LEAVES_RMIN);
+        let (a, b) = (DEAD_LEAVES_RMIN.powi(-2), rmax.powi(-2));
+        while uncovered > 0 {
+            let u: f64 = rng.random();
+            let radius = (a - u * (a - b)).powf(-0.5);
+            let cy: f64 = rng.random_range(-rmax..rows as f64 + rmax);
+            let cx: f64 = rng.random_range(-rmax..cols as f64 + rmax);
+            let level: f64 = rng.random_range(0.0..=255.0);
+            for r in 0..rows {
+                for c in 0..cols {
+                    let (dy, dx) = (r as f64 + 0.5 - cy, c as f64 + 0.5 - cx);
+                    let px = &mut img[[r, c]];
+                    if px.is_nan() && dy * dy + dx * dx <= radius * radius {
+                        *px = level;
+                        uncovered -= 1;
+                    }
+                }
+            }
+        }
+        img
+    }
+
+    #[test]
+    fn dead_leaves_is_the_whole_box_painting() {
+        for (rows, cols) in [(1, 1), (7, 3), (40, 90), (150, 120)] {
+            let fast = dead_leaves(rows, cols);
+            let slow = dead_leaves_scanning_whole_boxes(rows, cols);
+            assert!(
+                fast.iter()
+                    .zip(&slow)
+                    .all(|(a, b)| a.to_bits() == b.to_bits()),
+                "{rows}x{cols}"
+            );
+        }
     }
 
     #[test]
