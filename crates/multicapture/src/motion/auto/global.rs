@@ -1395,6 +1395,58 @@ mod tests {
     }
 
     #[test]
+    fn finest_level_steps_that_undershoot_steadily_are_rescaled() {
+        // An image of which only the left part moves (as on real video,
+        // where only part of the scene follows the model), fitted with the
+        // robust loss: each plain Gauss-Newton step of a translation then
+        // recovers only part of the distance to the fit's optimum.
+        // Rescaled by their measured gain, the steps get there sooner.
+        let n = 96;
+        let template = template_pyramid(&shifted_scene(n, 0.0, 0.0), 1);
+        let moved = shifted_scene(n, 0.9, -0.6);
+        let mut image = shifted_scene(n, 0.0, 0.0);
+        for r in 0..n {
+            for c in 0..n * 5 / 8 {
+                image.data[r * n + c] = moved.data[r * n + c];
+            }
+        }
+        let image = vec![image];
+        let noise = NoiseModel {
+            alpha: 0.0,
+            beta: 1.0,
+        };
+        let fit = |iterations: usize| {
+            let settings = RegSettings {
+                kind: GlobalModelKind::Translation,
+                huber_k: 2.5,
+                max_iterations: iterations,
+                tolerance_px: 1e-6,
+                coarsest: 0,
+                finest: 0,
+                pixel_stride: 1,
+            };
+            let w = register(
+                &template,
+                &image,
+                noise,
+                &GlobalModel::identity(),
+                &settings,
+            );
+            w.warp.displacement(40.0, 50.0)
+        };
+        let optimum = fit(200);
+        // (Noise-free, so deterministic: 4 plain steps end 0.0071 px from
+        // the optimum, 4 rescaled ones 0.0023 px.)
+        let few = fit(4);
+        let err = (few.0 - optimum.0).hypot(few.1 - optimum.1);
+        assert!(
+            optimum.0.hypot(optimum.1) > 0.2,
+            "the fit moves: {optimum:?}"
+        );
+        assert!(err < 0.004, "after 4 steps {few:?}, optimum {optimum:?}");
+    }
+
+    #[test]
     fn registration_recovers_whole_and_fractional_shifts() {
         // Noise-free shifts, coarse to fine from the identity, with the
         // sparse coarse levels and the reversal stop: whole-pixel shifts put
