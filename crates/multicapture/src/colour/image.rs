@@ -17,7 +17,8 @@ use ndarray::{Array3, ArrayView3, Axis, Ix3};
 use crate::error::{Error, Result};
 use crate::io::atomic::write_atomic;
 use crate::io::image_file::{
-    extension, preview_code, preview_white_level, read_npy_f32_dim, write_npy_f32,
+    extension, preview_code, preview_white_level, read_npy_f32_dim, write_exr_channels,
+    write_npy_f32,
 };
 
 /// Output extensions of [`write_rgb`].
@@ -66,40 +67,19 @@ fn write_rgb_tiff(path: &Path, image: ArrayView3<f32>) -> Result<()> {
     })
 }
 
-fn exr_err(path: &Path, e: exr::error::Error) -> Error {
-    match e {
-        exr::error::Error::Io(io) => Error::io(path, io),
-        other => Error::format(path, format!("EXR: {other}")),
-    }
-}
-
 fn write_rgb_exr(path: &Path, image: ArrayView3<f32>) -> Result<()> {
-    use exr::prelude::*;
     let (rows, cols, _) = image.dim();
-    let channels: Vec<AnyChannel<FlatSamples>> = super::CHANNELS
+    let channels = super::CHANNELS
         .iter()
         .enumerate()
         .map(|(ch, name)| {
-            let data: Vec<f32> = image.index_axis(Axis(2), ch).iter().copied().collect();
-            AnyChannel::new(*name, FlatSamples::F32(data))
+            (
+                *name,
+                image.index_axis(Axis(2), ch).iter().copied().collect(),
+            )
         })
         .collect();
-    let layer = Layer::new(
-        (cols, rows),
-        LayerAttributes::default(),
-        Encoding {
-            line_order: LineOrder::Increasing,
-            ..Encoding::FAST_LOSSLESS
-        },
-        AnyChannels::sort(SmallVec::from_vec(channels)),
-    );
-    let exr_image = Image::from_layer(layer);
-    write_atomic(path, |w| {
-        exr_image
-            .write()
-            .to_buffered(w)
-            .map_err(|e| exr_err(path, e))
-    })
+    write_exr_channels(path, (rows, cols), channels)
 }
 
 /// The white level of a preview: [`preview_white_level`] of all channels

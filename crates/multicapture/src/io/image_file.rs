@@ -856,12 +856,26 @@ fn read_exr(path: &Path) -> Result<Array2<f32>> {
 }
 
 fn write_exr(path: &Path, image: &Array2<f32>) -> Result<()> {
-    use exr::prelude::*;
     image_dims(path, image.nrows(), image.ncols())?;
     let data: Vec<f32> = image.iter().copied().collect();
-    let channel = AnyChannel::new("Y", FlatSamples::F32(data));
+    write_exr_channels(path, image.dim(), vec![("Y", data)])
+}
+
+/// Writes an f32 EXR of `(rows, cols)` pixels with the named channels
+/// (each row-major, `rows * cols` values; the file lists them sorted by
+/// name), atomically.
+pub(crate) fn write_exr_channels(
+    path: &Path,
+    (rows, cols): (usize, usize),
+    channels: Vec<(&str, Vec<f32>)>,
+) -> Result<()> {
+    use exr::prelude::*;
+    let channels: Vec<AnyChannel<FlatSamples>> = channels
+        .into_iter()
+        .map(|(name, data)| AnyChannel::new(name, FlatSamples::F32(data)))
+        .collect();
     let layer = Layer::new(
-        (image.ncols(), image.nrows()),
+        (cols, rows),
         LayerAttributes::default(),
         // Tiles in increasing order: the crate compresses them in parallel
         // and, with the default unspecified order, writes them as they
@@ -870,7 +884,7 @@ fn write_exr(path: &Path, image: &Array2<f32>) -> Result<()> {
             line_order: LineOrder::Increasing,
             ..Encoding::FAST_LOSSLESS
         },
-        AnyChannels::sort(SmallVec::from_vec(vec![channel])),
+        AnyChannels::sort(SmallVec::from_vec(channels)),
     );
     let exr_image = Image::from_layer(layer);
     write_atomic(path, |w| {
