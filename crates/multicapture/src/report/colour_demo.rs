@@ -240,16 +240,7 @@ impl ColourDemo {
     /// The HTML page.
     pub fn html(&self) -> String {
         let mut h = String::new();
-        h.push_str(
-            "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">\
-             <title>multicapture colour demo</title><style>\
-             body{font-family:sans-serif;max-width:1250px;margin:1em auto;padding:0 1em;color:#222}\
-             table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:3px 8px}\
-             td.n{text-align:right;font-variant-numeric:tabular-nums}\
-             .grid{display:flex;flex-wrap:wrap;gap:14px}figure{margin:0}\
-             figcaption{font-size:13px;max-width:360px}img{image-rendering:pixelated;display:block}\
-             code{background:#f4f4f4;padding:0 3px}</style></head><body>\n",
-        );
+        h.push_str(&super::html_head("multicapture colour demo", 360));
         self.intro(&mut h);
         self.metrics_table(&mut h);
         self.images(&mut h);

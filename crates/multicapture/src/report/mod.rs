@@ -214,6 +214,21 @@ pub fn escape(text: &str) -> String {
     out
 }
 
+/// The start of a report page up to its `<body>`: the title and the
+/// reports' shared style, figure captions at most `caption_px` wide.
+pub(crate) fn html_head(title: &str, caption_px: u32) -> String {
+    format!(
+        "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">\
+         <title>{title}</title><style>\
+         body{{font-family:sans-serif;max-width:1250px;margin:1em auto;padding:0 1em;color:#222}}\
+         table{{border-collapse:collapse}}td,th{{border:1px solid #ccc;padding:3px 8px}}\
+         td.n{{text-align:right;font-variant-numeric:tabular-nums}}\
+         .grid{{display:flex;flex-wrap:wrap;gap:14px}}figure{{margin:0}}\
+         figcaption{{font-size:13px;max-width:{caption_px}px}}img{{image-rendering:pixelated;display:block}}\
+         code{{background:#f4f4f4;padding:0 3px}}</style></head><body>\n"
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
