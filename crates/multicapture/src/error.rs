@@ -79,10 +79,19 @@ pub enum Error {
         /// The raw file.
         path: PathBuf,
     },
+    /// A DNG output asked of a build without the `raw` cargo feature
+    /// ([`crate::io::raw::write_linear_dng`]).
+    #[error(
+        "{path}: this build of multicapture writes DNG only with the `raw` cargo feature: rebuild with `--features raw` (see docs/raw.md), or write .exr or .tif"
+    )]
+    DngFeatureOff {
+        /// The DNG asked for.
+        path: PathBuf,
+    },
     /// The files of a raw burst differ in something one stack must share
     /// ([`crate::io::raw::read_raw_burst`]).
     #[error(
-        "{path}: {what} is {found}, but {first} has {expected}; every file of a raw burst must have the same {what}"
+        "{path}: {what} is {found}, but {first} has {expected}; every file of a raw burst must have the same {what} ({why})"
     )]
     BurstMismatch {
         /// The file that differs.
@@ -95,6 +104,8 @@ pub enum Error {
         found: String,
         /// Its value in `first`.
         expected: String,
+        /// Why a stack needs them to agree.
+        why: &'static str,
     },
     /// A name (chart, estimator, motion model, ...) is not one we know.
     #[error("unknown {what} '{name}'; valid: {valid}")]

@@ -27,11 +27,17 @@ const DIAGNOSTICS: [(&str, &str); 5] = [
 /// Runs the batch.
 pub fn run(args: &Args, dir: &Path, opts: &ReconstructOptions) -> Result<()> {
     let format = args.format.to_ascii_lowercase();
-    if !["exr", "tif", "tiff", "npy", "png"].contains(&format.as_str()) {
+    if !["exr", "tif", "tiff", "npy", "png", "dng"].contains(&format.as_str()) {
         bail!(
-            "--format {}: unknown; valid: exr, tif, npy, png",
+            "--format {}: unknown; valid: exr, tif, npy, png, dng",
             args.format
         );
+    }
+    if format == "dng" && !multicapture::io::raw::WRITES_DNG {
+        return Err(multicapture::Error::DngFeatureOff {
+            path: dir.join("*.dng"),
+        }
+        .into());
     }
     for w in &args.write {
         if !DIAGNOSTICS.iter().any(|(name, _)| name == w) {

@@ -5,6 +5,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, anyhow, bail};
 use multicapture::colour;
 use multicapture::io::image_file;
+use multicapture::io::raw::{CameraColour, DngMetadata, write_linear_dng};
 use multicapture::pipeline::{self, EstimatorKind, MotionMethod, ReconstructOptions};
 
 use super::batch;
@@ -47,7 +48,9 @@ pub struct Args {
     /// extensions), every integration of an up-the-ramp input. A colour
     /// stack (its sidecar names a cfa) gives linear camera RGB: .exr
     /// (channels R, G, B), .tif (3 f32 samples), .npy (rows, cols, 3), .png
-    /// (an 8-bit sRGB preview); --variance is then (rows, cols, 3).
+    /// (an 8-bit sRGB preview); --variance is then (rows, cols, 3). .dng
+    /// (a build with `--features raw`): a linear DNG (16-bit LinearRaw,
+    /// the camera's colour matrix) that raw editors open.
     #[arg(long, value_name = "IMAGE", required_unless_present = "out_dir")]
     pub out: Option<PathBuf>,
     /// Batch mode: reconstruct every stack given into DIR/NAME.EXT (EXT
@@ -55,7 +58,7 @@ pub struct Args {
     /// the exit status is 1 if any failed.
     #[arg(long, value_name = "DIR", conflicts_with_all = ["out", "variance", "chi2", "kept", "motion_field", "choice", "preview"])]
     pub out_dir: Option<PathBuf>,
-    /// With --out-dir: the image format, exr, tif, npy or png.
+    /// With --out-dir: the image format, exr, tif, npy, png or dng.
     #[arg(long, default_value = "exr", requires = "out_dir")]
     pub format: String,
     /// With --out-dir: diagnostics to write beside each image, comma
@@ -223,8 +226,14 @@ pub fn run_one(
     require_ext(
         "--out",
         &job.out,
-        &["exr", "tif", "tiff", "npy", "png", "fits"],
+        &["exr", "tif", "tiff", "npy", "png", "fits", "dng"],
     )?;
+    if is_dng(&job.out) && !multicapture::io::raw::WRITES_DNG {
+        return Err(multicapture::Error::DngFeatureOff {
+            path: job.out.clone(),
+        }
+        .into());
+    }
     let npy_outputs = [
         ("--variance", &job.variance),
         ("--chi2", &job.chi2),
@@ -289,7 +298,7 @@ pub fn run_one(
         Some(cfa) => {
             if is_fits(&job.out) {
                 bail!(
-                    "--out {}: a colour ({cfa}) stack gives an RGB image: .exr, .tif, .npy (rows, cols, 3) or a .png preview",
+                    "--out {}: a colour ({cfa}) stack gives an RGB image: .exr, .tif, .npy (rows, cols, 3), .dng or a .png preview",
                     job.out.display()
                 );
             }
@@ -387,11 +396,13 @@ pub fn run_one(
         opts.estimator.name(),
         opts.motion.name()
     );
+    let dng = is_dng(&job.out).then(|| dng_metadata(&loaded, &what, &mut warnings));
     let fits = FitsOut {
         meta: loaded.stack.meta(),
         captures: loaded.stack.captures(),
         others: &others,
         what: &what,
+        dng: dng.as_ref(),
     };
     let write_started = std::time::Instant::now();
     let written = write_outputs(job, out, &fits, colour.as_ref());
@@ -471,19 +482,74 @@ fn stage(target: &Path, write: impl FnOnce(&Path) -> multicapture::Result<()>) -
 
 /// Writes the image and every diagnostic the flags ask for, each to its
 /// staging path.
-/// What a `.fits` rate output needs besides the reconstruction.
+/// What a `.fits` rate output or a `.dng` needs besides the reconstruction.
 struct FitsOut<'a> {
     meta: &'a multicapture::StackMeta,
     captures: usize,
     /// The reconstructions of the other integrations.
     others: &'a [pipeline::ReconstructOutput],
     what: &'a str,
+    /// What a `.dng` output says of the camera and the image.
+    dng: Option<&'a DngMetadata>,
+}
+
+fn has_ext(p: &Path, ext: &str) -> bool {
+    p.extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| e.eq_ignore_ascii_case(ext))
 }
 
 fn is_fits(p: &Path) -> bool {
-    p.extension()
-        .and_then(|e| e.to_str())
-        .is_some_and(|e| e.eq_ignore_ascii_case("fits"))
+    has_ext(p, "fits")
+}
+
+fn is_dng(p: &Path) -> bool {
+    has_ext(p, "dng")
+}
+
+/// What a `.dng` output says: the camera of a raw input (make, model, ISO,
+/// colour), the exposure the values stand for (`N x tau`), and for a colour
+/// stack the camera's colour: a raw file's, else a simulated sensor's
+/// (linear sRGB through its channel responses), else linear sRGB with a
+/// warning.
+fn dng_metadata(
+    loaded: &multicapture::io::stack_file::LoadedStack,
+    what: &str,
+    warnings: &mut Vec<String>,
+) -> DngMetadata {
+    let meta = loaded.stack.meta();
+    let frame = loaded.raw.as_ref().and_then(|r| r.frames.first());
+    let colour = meta.cfa.map(|_| {
+        if let Some(c) = frame.and_then(|f| f.colour.clone()) {
+            return c;
+        }
+        match meta.truth.as_ref().and_then(|t| t.colour.as_ref()) {
+            Some(c) => CameraColour::linear_srgb(c.electrons_per_level_per_capture),
+            None => {
+                warnings.push(
+                    "the stack says nothing of its camera's colour: the DNG gives linear sRGB primaries and a neutral of 1, 1, 1 (an editor's white balance and colour profile set it right)".to_string(),
+                );
+                CameraColour::linear_srgb([1.0; 3])
+            }
+        }
+    });
+    let captures = loaded.stack.captures();
+    DngMetadata {
+        make: frame.map(|f| f.make.clone()).unwrap_or_default(),
+        model: frame.map(|f| f.model.clone()).unwrap_or_default(),
+        exposure_s: Some(meta.tau_s * captures as f64),
+        iso: frame.and_then(|f| f.iso),
+        description: format!(
+            "multicapture reconstruction ({what}): linear {}, DV at the full exposure of {captures} captures of {} s",
+            if colour.is_some() {
+                "camera RGB"
+            } else {
+                "monochrome"
+            },
+            meta.tau_s
+        ),
+        colour,
+    }
 }
 
 fn write_outputs(
@@ -494,9 +560,12 @@ fn write_outputs(
 ) -> Result<()> {
     let rec = &out.reconstruction;
     if let Some(c) = colour {
-        return write_colour_outputs(job, out, fits.meta, c);
+        return write_colour_outputs(job, out, fits, c);
     }
-    if is_fits(&job.out) {
+    if let Some(dng) = fits.dng {
+        let image = rec.image_dv.view().insert_axis(ndarray::Axis(2));
+        stage(&job.out, |p| write_linear_dng(p, image, dng).map(|_| ()))?;
+    } else if is_fits(&job.out) {
         let mut recs = vec![rec];
         recs.extend(fits.others.iter().map(|o| &o.reconstruction));
         stage(&job.out, |p| {
@@ -533,11 +602,16 @@ fn write_outputs(
 fn write_colour_outputs(
     job: &Job,
     out: &pipeline::ReconstructOutput,
-    meta: &multicapture::StackMeta,
+    fits: &FitsOut,
     c: &colour::ColourReconstruction,
 ) -> Result<()> {
     let rec = &out.reconstruction;
-    stage(&job.out, |p| colour::image::write_rgb(p, c.rgb_dv.view()))?;
+    match fits.dng {
+        Some(dng) => stage(&job.out, |p| {
+            write_linear_dng(p, c.rgb_dv.view(), dng).map(|_| ())
+        })?,
+        None => stage(&job.out, |p| colour::image::write_rgb(p, c.rgb_dv.view()))?,
+    }
     if let (Some(t), Some(v)) = (&job.variance, &c.variance_dv2) {
         stage(t, |p| image_file::write_npy_f32(p, v))?;
     }
@@ -554,7 +628,7 @@ fn write_colour_outputs(
         stage(t, |p| image_file::write_npy_u8(p, &x.candidate))?;
     }
     if let Some(t) = &job.preview {
-        let balance = colour::image::preview_balance(meta);
+        let balance = colour::image::preview_balance(fits.meta);
         stage(t, |p| {
             colour::image::write_rgb_preview(p, c.rgb_dv.view(), balance)
         })?;

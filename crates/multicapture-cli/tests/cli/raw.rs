@@ -182,3 +182,64 @@ fn a_raw_burst_reconstructs_in_colour_and_bad_bursts_fail_cleanly() {
         &["f3.dng", "size", "f1.KDC", "same size"],
     );
 }
+
+#[cfg(not(feature = "raw"))]
+#[test]
+fn without_the_feature_a_dng_output_says_to_rebuild() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    crate::util::simulate(dir, "s", &[]);
+    // refused before any work, with nothing written
+    fails(
+        dir,
+        &["reconstruct", "s.npy", "--out", "o.dng"],
+        &["o.dng", "--features raw", ".exr"],
+    );
+    fails(
+        dir,
+        &[
+            "reconstruct",
+            "s.npy",
+            "--out-dir",
+            "out",
+            "--format",
+            "dng",
+        ],
+        &["--features raw"],
+    );
+    assert!(!dir.join("o.dng").exists() && !dir.join("out").exists());
+}
+
+/// `reconstruct --out NAME.dng`: a colour stack gives a 3-sample linear
+/// DNG, a monochrome one a 1-sample one, and `info` reads them back (the
+/// numbers' round trip is the library's test
+/// `a_linear_dng_round_trips_within_its_quantization`).
+#[cfg(feature = "raw")]
+#[test]
+fn reconstruct_writes_linear_dngs_that_read_back() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    crate::util::simulate(dir, "c", &["--cfa", "RGGB"]);
+    crate::util::simulate(dir, "g", &[]);
+    for (stack, samples) in [("c", "3 samples"), ("g", "1 samples")] {
+        let out = format!("{stack}.dng");
+        ok(
+            dir,
+            &[
+                "reconstruct",
+                &format!("{stack}.npy"),
+                "--out",
+                &out,
+                "--quiet",
+            ],
+        );
+        let info = ok(dir, &["info", &out]).stdout;
+        for want in [
+            "24 x 24 pixels",
+            &format!("LinearRaw, {samples}"),
+            "multicapture reconstruction",
+        ] {
+            assert!(info.contains(want), "{stack}: lacks '{want}':\n{info}");
+        }
+    }
+}

@@ -37,6 +37,11 @@
 //! that describe how the files were read, `mode`, `units`, `cds_applied`,
 //! `adc_bits` and `cfa`, must agree with the files).
 //!
+//! Out: [`write_linear_dng`] writes a reconstruction as a linear DNG
+//! (LinearRaw, 16-bit, the camera's colour matrix) that raw editors open,
+//! with the same feature (rawler's DNG writer); without it,
+//! [`Error::DngFeatureOff`].
+//!
 //! Not stacks: one file alone (one capture; a stack needs at least two),
 //! a LinearRaw DNG (already demosaicked: three samples per pixel, not a
 //! mosaic), and mosaics other than 2x2 Bayer (X-Trans, four-colour). Each
@@ -46,11 +51,15 @@
 use std::fmt;
 use std::path::{Path, PathBuf};
 
+use ndarray::ArrayView3;
+
 use crate::colour::Cfa;
 use crate::error::{Error, Result};
 
 #[cfg(feature = "raw")]
 mod decode;
+#[cfg(feature = "raw")]
+mod dng;
 
 /// File extensions (lower case) taken for camera raw files: DNG and the
 /// vendor formats rawler 0.8 decodes.
@@ -177,6 +186,13 @@ pub struct RawFrameInfo {
     pub path: PathBuf,
     /// The camera's make and model as the file gives them.
     pub camera: String,
+    /// The camera's make alone (for a DNG written from the stack).
+    pub make: String,
+    /// The camera's model alone.
+    pub model: String,
+    /// The camera's colour (matrices from the file or the decoder's
+    /// camera list, the as-shot white balance), where known.
+    pub colour: Option<CameraColour>,
     /// The active area (what the stack holds), pixels.
     pub rows: usize,
     /// The active area's width, pixels.
@@ -348,6 +364,183 @@ fn read_burst_impl(
     })
 }
 
+/// The XYZ (D65) to linear sRGB matrix of IEC 61966-2-1, row major.
+const XYZ_TO_LINEAR_SRGB: [f64; 9] = [
+    3.240_454_2,
+    -1.537_138_5,
+    -0.498_531_4,
+    -0.969_266_0,
+    1.876_010_8,
+    0.041_556_0,
+    0.055_643_4,
+    -0.204_025_9,
+    1.057_225_2,
+];
+
+/// The EXIF `LightSource` code of CIE D65 (a DNG's `CalibrationIlluminant`).
+pub const ILLUMINANT_D65: u16 = 21;
+
+/// A camera's colour as a DNG states it: how its RGB relates to CIE XYZ,
+/// and its response to a neutral surface in the scene's light.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CameraColour {
+    /// XYZ to camera RGB matrices (3x3, row major), each with the EXIF
+    /// `LightSource` code of the illuminant it was measured under (21 D65,
+    /// 17 standard light A): a DNG's `ColorMatrix1`/`2` and
+    /// `CalibrationIlluminant1`/`2`. At least one.
+    pub matrices: Vec<(u16, [f64; 9])>,
+    /// The camera's R, G, B for a neutral (gray) surface in the scene's
+    /// light, relative to G (a DNG's `AsShotNeutral`): a raw editor's white
+    /// balance divides by it.
+    pub as_shot_neutral: [f64; 3],
+}
+
+impl CameraColour {
+    /// A camera whose RGB is linear sRGB (D65 white) with channel `c`
+    /// scaled by `response[c]`: a simulated sensor's scene (linear sRGB)
+    /// seen through per-channel quantum efficiencies. A neutral surface
+    /// reads `response` (relative to G).
+    pub fn linear_srgb(response: [f64; 3]) -> Self {
+        let g = if response[1] > 0.0 { response[1] } else { 1.0 };
+        let r = response.map(|v| v / g);
+        let mut m = XYZ_TO_LINEAR_SRGB;
+        for (row, chunk) in m.chunks_mut(3).enumerate() {
+            chunk.iter_mut().for_each(|v| *v *= r[row]);
+        }
+        CameraColour {
+            matrices: vec![(ILLUMINANT_D65, m)],
+            as_shot_neutral: r,
+        }
+    }
+}
+
+/// Whether this build writes DNG ([`write_linear_dng`]): with the `raw`
+/// cargo feature.
+pub const WRITES_DNG: bool = cfg!(feature = "raw");
+
+/// What a linear DNG says besides its pixels ([`write_linear_dng`]).
+#[derive(Debug, Clone, Default)]
+pub struct DngMetadata {
+    /// The camera's make (`Make`); empty: `multicapture`.
+    pub make: String,
+    /// The camera's model (`Model`, and with the make `UniqueCameraModel`).
+    pub model: String,
+    /// The exposure the values stand for, seconds (EXIF `ExposureTime`).
+    pub exposure_s: Option<f64>,
+    /// The ISO speed (EXIF `ISOSpeedRatings`).
+    pub iso: Option<u32>,
+    /// The camera's colour: required for a 3-channel image, ignored for one
+    /// channel.
+    pub colour: Option<CameraColour>,
+    /// A line saying what the image is (`ImageDescription`; the writer
+    /// adds what the codes mean, `value = (code - BLACK) x STEP`).
+    pub description: String,
+}
+
+/// How a linear DNG's 16-bit codes map to the image's values:
+/// `value = (code - black_code) * value_per_code`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DngCodes {
+    /// The image's units (DV) per code: the quantization step.
+    pub value_per_code: f64,
+    /// The code of 0 (the DNG's `BlackLevel`, every channel).
+    pub black_code: u16,
+    /// The DNG's `WhiteLevel` (65535, every channel).
+    pub white_code: u16,
+}
+
+impl DngCodes {
+    /// The codes for values from `lo` to `hi` (any finite numbers): 0 and
+    /// `hi` land inside the 16-bit range with one code to spare below the
+    /// white level, negative values (noise about a dark level) keep their
+    /// sign above the black level, and the step is as small as that allows:
+    /// `(max(hi, 0) - min(lo, 0)) / 65533` (the black level is rounded up to
+    /// a whole code, which may take one more).
+    pub fn for_range(lo: f64, hi: f64) -> Self {
+        let lo = lo.min(0.0);
+        let hi = hi.max(0.0);
+        let span = if hi > lo { hi - lo } else { 1.0 };
+        let value_per_code = span / 65533.0;
+        DngCodes {
+            value_per_code,
+            black_code: (-lo / value_per_code).ceil().min(65534.0) as u16,
+            white_code: u16::MAX,
+        }
+    }
+
+    /// The code of `value`: `round(black + value / step)`, within 0..=white;
+    /// the white level for a value that is not finite (no estimate: a pixel
+    /// saturated from its first capture reads as a clipped pixel does).
+    pub fn code(&self, value: f32) -> u16 {
+        if !value.is_finite() {
+            return self.white_code;
+        }
+        let c = f64::from(self.black_code) + f64::from(value) / self.value_per_code;
+        c.round().clamp(0.0, f64::from(self.white_code)) as u16
+    }
+
+    /// The value of `code`.
+    pub fn value(&self, code: u16) -> f64 {
+        (f64::from(code) - f64::from(self.black_code)) * self.value_per_code
+    }
+}
+
+/// Writes a linear image `(rows, cols, channels)` (1 channel: monochrome,
+/// 3: camera RGB) as a linear DNG (`PhotometricInterpretation` LinearRaw,
+/// 16-bit unsigned, uncompressed, in a SubIFD, with an sRGB thumbnail in
+/// IFD 0) that raw editors open: the values quantized by
+/// [`DngCodes::for_range`] of the image's finite values (returned: the
+/// codes' meaning; values that are not finite, pixels with no estimate, at
+/// the white level, as clipped pixels are), black and white level tags, for RGB the camera's colour
+/// matrices and as-shot neutral; atomic ([`crate::io::atomic`]).
+///
+/// Errors: [`Error::DngFeatureOff`] in a build without the `raw` feature;
+/// [`Error::Format`] for an image of another channel count, an empty one,
+/// one larger than a DNG's 32-bit offsets hold, or RGB without
+/// [`DngMetadata::colour`].
+pub fn write_linear_dng(
+    path: &Path,
+    image: ArrayView3<f32>,
+    meta: &DngMetadata,
+) -> Result<DngCodes> {
+    let (rows, cols, ch) = image.dim();
+    if rows == 0 || cols == 0 || !(ch == 1 || ch == 3) {
+        return Err(Error::format(
+            path,
+            format!(
+                "a DNG of an image of shape ({rows}, {cols}, {ch}); valid: (rows, cols, 1) or (rows, cols, 3), not empty"
+            ),
+        ));
+    }
+    if (rows * cols * ch * 2) as u64 + (1 << 20) > u64::from(u32::MAX) {
+        return Err(Error::format(
+            path,
+            format!(
+                "{rows}x{cols}x{ch} 16-bit samples do not fit a DNG's 32-bit offsets (4 GiB); valid: a smaller image, or write .exr"
+            ),
+        ));
+    }
+    if ch == 3 && meta.colour.as_ref().is_none_or(|c| c.matrices.is_empty()) {
+        return Err(Error::format(
+            path,
+            "an RGB DNG needs the camera's colour matrix (DngMetadata::colour)",
+        ));
+    }
+    write_dng_impl(path, image, meta)
+}
+
+#[cfg(feature = "raw")]
+fn write_dng_impl(path: &Path, image: ArrayView3<f32>, meta: &DngMetadata) -> Result<DngCodes> {
+    dng::write(path, image, meta)
+}
+
+#[cfg(not(feature = "raw"))]
+fn write_dng_impl(path: &Path, _image: ArrayView3<f32>, _meta: &DngMetadata) -> Result<DngCodes> {
+    Err(Error::DngFeatureOff {
+        path: path.to_path_buf(),
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -382,6 +575,68 @@ mod tests {
             size: (6, 6),
         };
         assert!(x.stack_cfa().unwrap_err().contains("2x2 Bayer"));
+    }
+
+    #[test]
+    fn dng_codes_keep_the_sign_and_the_range() {
+        let c = DngCodes::for_range(-50.0, 6553.4);
+        assert_eq!(c.white_code, 65535);
+        assert!((c.value_per_code - 6603.4 / 65533.0).abs() < 1e-12);
+        assert_eq!(c.black_code, (50.0 / c.value_per_code).ceil() as u16);
+        for v in [-50.0f32, -0.3, 0.0, 1.0, 3000.25, 6553.4] {
+            let back = c.value(c.code(v));
+            assert!(
+                (back - f64::from(v)).abs() <= 0.5 * c.value_per_code + 1e-9,
+                "{v} -> {back}"
+            );
+        }
+        assert!(c.code(6553.4) < c.white_code, "one code below white");
+        assert_eq!(c.code(0.0), c.black_code);
+        assert_eq!(c.code(f32::NAN), c.white_code, "no estimate: clipped");
+        // all positive: black 0, the whole range for the values
+        let p = DngCodes::for_range(10.0, 100.0);
+        assert_eq!((p.black_code, p.code(0.0)), (0, 0));
+        assert_eq!(p.code(100.0), 65533);
+        // a constant zero image still has a step
+        assert!(DngCodes::for_range(0.0, 0.0).value_per_code > 0.0);
+    }
+
+    #[test]
+    fn linear_srgb_maps_the_d65_white_to_the_channel_response() {
+        let c = CameraColour::linear_srgb([0.2, 0.25, 0.175]);
+        let (illuminant, m) = c.matrices[0];
+        assert_eq!(illuminant, ILLUMINANT_D65);
+        let white = [0.950_47, 1.0, 1.088_83];
+        for (row, want) in c.as_shot_neutral.iter().enumerate() {
+            let got: f64 = (0..3).map(|k| m[3 * row + k] * white[k]).sum();
+            assert!((got - want).abs() < 1e-3, "row {row}: {got} vs {want}");
+        }
+        assert_eq!(c.as_shot_neutral, [0.8, 1.0, 0.7]);
+    }
+
+    #[test]
+    fn dng_input_checks_come_before_the_feature() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("o.dng");
+        let two = ndarray::Array3::<f32>::zeros((2, 2, 2));
+        let e = write_linear_dng(&p, two.view(), &DngMetadata::default()).unwrap_err();
+        assert!(e.to_string().contains("valid: (rows, cols, 1)"), "{e}");
+        let rgb = ndarray::Array3::<f32>::zeros((2, 2, 3));
+        let e = write_linear_dng(&p, rgb.view(), &DngMetadata::default()).unwrap_err();
+        assert!(e.to_string().contains("colour matrix"), "{e}");
+        assert!(!p.exists());
+    }
+
+    #[cfg(not(feature = "raw"))]
+    #[test]
+    fn without_the_feature_a_dng_output_says_how_to_rebuild() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("o.dng");
+        let gray = ndarray::Array3::<f32>::zeros((2, 2, 1));
+        let e = write_linear_dng(&p, gray.view(), &DngMetadata::default()).unwrap_err();
+        assert!(matches!(e, Error::DngFeatureOff { .. }), "{e}");
+        assert!(e.to_string().contains("--features raw"), "{e}");
+        assert!(!p.exists());
     }
 
     #[cfg(not(feature = "raw"))]

@@ -13,7 +13,7 @@ use rawler::tags::DngTag;
 use rayon::prelude::*;
 use serde_json::{Map, Value as Json};
 
-use super::{NoiseNumbers, NoiseProfile, RawFrameInfo, RawLayout, RawStackInfo};
+use super::{CameraColour, NoiseNumbers, NoiseProfile, RawFrameInfo, RawLayout, RawStackInfo};
 use crate::colour::Cfa;
 use crate::error::{Error, Result};
 use crate::io::stack_file::{CALIBRATED_FIELDS, LoadedStack, parse_sidecar_partial};
@@ -119,6 +119,37 @@ fn layout(image: &RawImage, origin: (usize, usize)) -> RawLayout {
     }
 }
 
+/// The camera's colour as the decoder knows it: its XYZ to camera matrices
+/// (3 colours; by illuminant code, for the same order every run) and the
+/// as-shot white balance as a neutral (none where the file gives none).
+fn camera_colour(image: &RawImage) -> Option<CameraColour> {
+    let mut matrices: Vec<(u16, [f64; 9])> = image
+        .color_matrix
+        .iter()
+        .filter(|(_, m)| m.len() >= 9 && m.iter().all(|v| v.is_finite()))
+        .map(|(&illuminant, m)| {
+            (
+                u16::from(illuminant),
+                std::array::from_fn(|k| f64::from(m[k])),
+            )
+        })
+        .collect();
+    matrices.sort_by_key(|&(illuminant, _)| illuminant);
+    if matrices.is_empty() {
+        return None;
+    }
+    let wb = image.wb_coeffs.map(f64::from);
+    let as_shot_neutral = if wb[..3].iter().all(|&w| w.is_finite() && w > 0.0) {
+        [wb[1] / wb[0], 1.0, wb[1] / wb[2]]
+    } else {
+        [1.0; 3]
+    };
+    Some(CameraColour {
+        matrices,
+        as_shot_neutral,
+    })
+}
+
 /// The description of a decoded file.
 fn frame_info(
     path: &Path,
@@ -167,6 +198,9 @@ fn frame_info(
         camera: format!("{} {}", image.make.trim(), image.model.trim())
             .trim()
             .to_string(),
+        make: image.make.trim().to_string(),
+        model: image.model.trim().to_string(),
+        colour: camera_colour(image),
         rows,
         cols,
         offset,
@@ -223,6 +257,18 @@ fn fill_frame(image: &RawImage, info: &RawFrameInfo, mut out: ArrayViewMut2<f32>
     }
 }
 
+/// Why the files of a burst must agree in `what` (a [`check_same`] name).
+fn mismatch_reason(what: &str) -> &'static str {
+    match what {
+        "exposure time" => {
+            "a stack has one capture time tau_s: the estimators and the motion stage weigh every capture as the same exposure, so a bracketed burst (exposures that differ) is not read; give the frames of one exposure time"
+        }
+        "ISO speed" => "one ISO is one conversion gain and read noise, and a stack has one of each",
+        "black level" | "white level" => "a stack has one black offset and one saturation level",
+        _ => "a stack is one sensor's frames, pixel for pixel",
+    }
+}
+
 /// The first difference between two files of one burst, as an error.
 fn check_same(first: &RawFrameInfo, other: &RawFrameInfo) -> Result<()> {
     let mismatch = |what: &'static str, found: String, expected: String| {
@@ -232,6 +278,7 @@ fn check_same(first: &RawFrameInfo, other: &RawFrameInfo) -> Result<()> {
             what,
             found,
             expected,
+            why: mismatch_reason(what),
         })
     };
     let size = |i: &RawFrameInfo| format!("{}x{} pixels", i.rows, i.cols);
@@ -472,6 +519,68 @@ mod tests {
         assert_eq!(noise_from_profile(&[s], 1000.0), None);
         assert_eq!(noise_from_profile(&[0.0, o], 1000.0), None);
         assert_eq!(noise_from_profile(&[s, -1.0], 1000.0), None);
+    }
+
+    fn frame(path: &str, exposure_s: Option<f64>, iso: Option<u32>) -> RawFrameInfo {
+        RawFrameInfo {
+            path: PathBuf::from(path),
+            camera: "Test Camera".into(),
+            make: "Test".into(),
+            model: "Camera".into(),
+            colour: None,
+            rows: 4,
+            cols: 6,
+            offset: (0, 0),
+            layout: RawLayout::Bayer(Cfa::Rggb),
+            black_dv: vec![64.0],
+            black_pattern: (1, 1),
+            white_dv: 4095.0,
+            bits_per_sample: 12,
+            integer: true,
+            exposure_s,
+            iso,
+            taken: None,
+            noise_profile: None,
+        }
+    }
+
+    /// A bracketed burst (exposure times that differ) is a typed error that
+    /// names both times and says why; a time equal to 1 part in 10^6 is
+    /// the same time.
+    #[test]
+    fn bracketed_bursts_are_refused_with_the_reason() {
+        let first = frame("f1.dng", Some(0.01), Some(100));
+        assert!(
+            check_same(
+                &first,
+                &frame("f2.dng", Some(0.01 * (1.0 + 1e-7)), Some(100))
+            )
+            .is_ok()
+        );
+        let e = check_same(&first, &frame("f2.dng", Some(0.04), Some(100))).unwrap_err();
+        match &e {
+            Error::BurstMismatch {
+                what,
+                found,
+                expected,
+                ..
+            } => {
+                assert_eq!(
+                    (*what, found.as_str(), expected.as_str()),
+                    ("exposure time", "0.04 s", "0.01 s")
+                );
+            }
+            other => panic!("{other}"),
+        }
+        let msg = e.to_string();
+        assert!(
+            msg.contains("bracketed burst") && msg.contains("one capture time tau_s"),
+            "{msg}"
+        );
+        let e = check_same(&first, &frame("f2.dng", None, Some(100))).unwrap_err();
+        assert!(e.to_string().contains("not given"), "{e}");
+        let e = check_same(&first, &frame("f2.dng", Some(0.01), Some(400))).unwrap_err();
+        assert!(e.to_string().contains("conversion gain"), "{e}");
     }
 
     fn kdc() -> PathBuf {
@@ -747,5 +856,87 @@ mod tests {
         eprintln!("photon transfer of the DNG burst: gain {g} e-/DV, read noise {r} e-");
         assert!((g / gain - 1.0).abs() < 0.03, "gain {g} for {gain}");
         assert!((r / read - 1.0).abs() < 0.15, "read noise {r} for {read}");
+    }
+
+    /// A linear DNG written by [`super::super::write_linear_dng`] reads back
+    /// (with rawler's DNG decoder, the one dnglab uses) as the same numbers
+    /// within half a quantization step, with its black and white levels,
+    /// colour matrix, neutral, exposure and camera; negative values keep
+    /// their sign.
+    #[test]
+    fn a_linear_dng_round_trips_within_its_quantization() {
+        use super::super::{CameraColour, DngMetadata, write_linear_dng};
+        let dir = tempfile::tempdir().unwrap();
+        let (rows, cols) = (37, 53);
+        let rgb = ndarray::Array3::from_shape_fn((rows, cols, 3), |(r, c, ch)| {
+            // a ramp with a dark corner below zero (noise about black)
+            (r * cols + c) as f32 * (1.0 + ch as f32) * 0.73 - 40.0
+        });
+        let mut rgb = rgb;
+        rgb[[5, 7, 1]] = f32::NAN; // no estimate
+        let colour = CameraColour::linear_srgb([0.20, 0.25, 0.175]);
+        let meta = DngMetadata {
+            make: "Test".into(),
+            model: "Sensor 1".into(),
+            exposure_s: Some(0.16),
+            iso: Some(100),
+            colour: Some(colour.clone()),
+            description: "a test".into(),
+        };
+        let p = dir.path().join("o.dng");
+        let q = write_linear_dng(&p, rgb.view(), &meta).unwrap();
+        assert!(q.black_code > 0, "{q:?}");
+        let (image, info) = decode(&p, false).unwrap();
+        assert_eq!((info.rows, info.cols), (rows, cols));
+        assert_eq!(info.layout, RawLayout::LinearRaw { samples: 3 });
+        assert_eq!(info.black_dv, vec![f64::from(q.black_code)]);
+        assert_eq!(info.white_dv, 65535.0);
+        assert_eq!(info.exposure_s, Some(0.16));
+        assert_eq!(info.iso, Some(100));
+        assert_eq!(
+            (info.make.as_str(), info.model.as_str()),
+            ("Test", "Sensor 1")
+        );
+        let RawImageData::Integer(codes) = &image.data else {
+            panic!("16-bit integer samples")
+        };
+        assert_eq!(codes.len(), rows * cols * 3);
+        assert_eq!(codes[(5 * cols + 7) * 3 + 1], q.white_code, "NaN: clipped");
+        let worst = rgb
+            .iter()
+            .zip(codes)
+            .filter(|(v, _)| v.is_finite())
+            .map(|(&v, &c)| (q.value(c) - f64::from(v)).abs())
+            .fold(0.0, f64::max);
+        assert!(
+            worst <= 0.5 * q.value_per_code * (1.0 + 1e-9),
+            "{worst} for step {}",
+            q.value_per_code
+        );
+        let back = info
+            .colour
+            .expect("the colour matrix and neutral read back");
+        assert_eq!(back.matrices.len(), 1);
+        assert_eq!(back.matrices[0].0, colour.matrices[0].0);
+        for (a, b) in back.matrices[0].1.iter().zip(&colour.matrices[0].1) {
+            assert!((a - b).abs() < 1e-4, "{a} vs {b}");
+        }
+        for (a, b) in back.as_shot_neutral.iter().zip(&colour.as_shot_neutral) {
+            assert!((a - b).abs() < 1e-5, "{a} vs {b}");
+        }
+
+        // one channel: monochrome, no colour needed
+        let gray = rgb.slice(ndarray::s![.., .., 1..2]).to_owned();
+        let p1 = dir.path().join("g.dng");
+        let q1 = write_linear_dng(&p1, gray.view(), &DngMetadata::default()).unwrap();
+        let (image, info) = decode(&p1, false).unwrap();
+        assert_eq!(info.layout, RawLayout::LinearRaw { samples: 1 });
+        assert!(info.camera.contains("multicapture"), "{}", info.camera);
+        let RawImageData::Integer(codes) = &image.data else {
+            panic!("16-bit integer samples")
+        };
+        for (&v, &c) in gray.iter().zip(codes).filter(|(v, _)| v.is_finite()) {
+            assert!((q1.value(c) - f64::from(v)).abs() <= 0.5 * q1.value_per_code * (1.0 + 1e-9));
+        }
     }
 }
