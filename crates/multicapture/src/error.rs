@@ -91,7 +91,8 @@ pub enum Error {
     /// The files of a raw burst differ in something one stack must share
     /// ([`crate::io::raw::read_raw_burst`]).
     #[error(
-        "{path}: {what} is {found}, but {first} has {expected}; every file of a raw burst must have the same {what} ({why})"
+        "{path}: {what} is {found}, but {first} has {expected}; every file of a raw burst must have the same {what} ({why})",
+        why = crate::io::raw::burst_mismatch_reason(what)
     )]
     BurstMismatch {
         /// The file that differs.
@@ -104,8 +105,6 @@ pub enum Error {
         found: String,
         /// Its value in `first`.
         expected: String,
-        /// Why a stack needs them to agree.
-        why: &'static str,
     },
     /// A name (chart, estimator, motion model, ...) is not one we know.
     #[error("unknown {what} '{name}'; valid: {valid}")]

@@ -287,6 +287,19 @@ impl RawStackInfo {
     }
 }
 
+/// Why the files of a raw burst must agree in `what` (the name an
+/// [`Error::BurstMismatch`] gives).
+pub(crate) fn burst_mismatch_reason(what: &str) -> &'static str {
+    match what {
+        "exposure time" => {
+            "a stack has one capture time tau_s: the estimators and the motion stage weigh every capture as the same exposure, so a bracketed burst (exposures that differ) is not read; give the frames of one exposure time"
+        }
+        "ISO speed" => "one ISO is one conversion gain and read noise, and a stack has one of each",
+        "black level" | "white level" => "a stack has one black offset and one saturation level",
+        _ => "a stack is one sensor's frames, pixel for pixel",
+    }
+}
+
 /// What each raw file of `path` (a file or a folder of them) holds, without
 /// decoding the pixels: for `info`, and for inputs that make no stack.
 pub fn describe(path: &Path) -> Result<Vec<RawFrameInfo>> {

@@ -257,18 +257,6 @@ fn fill_frame(image: &RawImage, info: &RawFrameInfo, mut out: ArrayViewMut2<f32>
     }
 }
 
-/// Why the files of a burst must agree in `what` (a [`check_same`] name).
-fn mismatch_reason(what: &str) -> &'static str {
-    match what {
-        "exposure time" => {
-            "a stack has one capture time tau_s: the estimators and the motion stage weigh every capture as the same exposure, so a bracketed burst (exposures that differ) is not read; give the frames of one exposure time"
-        }
-        "ISO speed" => "one ISO is one conversion gain and read noise, and a stack has one of each",
-        "black level" | "white level" => "a stack has one black offset and one saturation level",
-        _ => "a stack is one sensor's frames, pixel for pixel",
-    }
-}
-
 /// The first difference between two files of one burst, as an error.
 fn check_same(first: &RawFrameInfo, other: &RawFrameInfo) -> Result<()> {
     let mismatch = |what: &'static str, found: String, expected: String| {
@@ -278,7 +266,6 @@ fn check_same(first: &RawFrameInfo, other: &RawFrameInfo) -> Result<()> {
             what,
             found,
             expected,
-            why: mismatch_reason(what),
         })
     };
     let size = |i: &RawFrameInfo| format!("{}x{} pixels", i.rows, i.cols);
