@@ -178,7 +178,7 @@ pub struct Args {
     #[arg(long, value_name = "NAME.npy|NAME.fits")]
     pub out: PathBuf,
     /// A colour sensor: the Bayer pattern over the pixels (RGGB, BGGR,
-    /// GRBG, GBRG). The scene is then taken in colour (PNG/JPEG RGB, gray
+    /// GRBG, GBRG). The scene is then taken in colour (PNG/JPEG/TIFF RGB, gray
     /// replicated, or chart:colour-checker, the built-in ColorChecker on a
     /// dead-leaves texture); each pixel sees its channel with that
     /// channel's --qe-rgb. Writes the mosaic stack with "cfa" in its

@@ -1,6 +1,7 @@
 //! Stacks from other sources with an explicit sidecar (`--meta`): a
 //! multi-page TIFF and a folder of single-frame images. Each must give the
-//! same reconstruction, bit for bit, as the `.npy` it was made from.
+//! same reconstruction, bit for bit, as the `.npy` it was made from. And
+//! scenes from other sources: an RGB TIFF as a colour scene.
 
 use std::path::Path;
 
@@ -144,5 +145,52 @@ fn multipage_tiff_and_frame_folder_match_the_npy() {
         d,
         &["info", "frames", "--meta", "s.json"],
         &["frame11.tif", "20x24", "24x24"],
+    );
+}
+
+/// `simulate --scene RGB.tif --cfa`: a 16-bit RGB TIFF is a colour scene
+/// (levels divided by 257, as for gray), with the RGB truth it gives; a
+/// gray PNG is the same scene in every channel.
+#[test]
+fn rgb_tiff_scenes_simulate_in_colour() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    let (w, h) = (16u32, 12u32);
+    let levels: Vec<u16> = (0..w * h * 3).map(|v| (v * 37 % 200 + 20) as u16).collect();
+    let raw: Vec<u16> = levels.iter().map(|v| v * 257).collect();
+    {
+        let f = std::fs::File::create(dir.join("scene.tif")).unwrap();
+        let mut enc = tiff::encoder::TiffEncoder::new(f).unwrap();
+        enc.write_image::<tiff::encoder::colortype::RGB16>(w, h, &raw)
+            .unwrap();
+    }
+    let args = [
+        "simulate",
+        "--scene",
+        "scene.tif",
+        "--cfa",
+        "GRBG",
+        "--captures",
+        "4",
+        "--out",
+        "c.npy",
+        "--quiet",
+    ];
+    ok(dir, &args);
+    let meta = crate::util::sidecar(dir, "c");
+    assert_eq!(meta["cfa"], "GRBG");
+    let truth = crate::util::read_npy(&dir.join("c.truth_rgb.npy"));
+    assert_eq!(truth.shape(), &[h as usize, w as usize, 3]);
+    for (t, l) in truth.iter().zip(&levels) {
+        assert_eq!(*t, f32::from(*l), "the truth is the scene (no motion)");
+    }
+    // a TIFF that is no image is one clear line
+    std::fs::write(dir.join("bad.tif"), b"II*\0 no more").unwrap();
+    fails(
+        dir,
+        &[
+            "simulate", "--scene", "bad.tif", "--cfa", "RGGB", "--out", "b.npy",
+        ],
+        &["bad.tif", "TIFF"],
     );
 }

@@ -85,10 +85,10 @@ pub fn colour_checker() -> [Array2<f64>; 3] {
 }
 
 /// Loads a colour scene: `chart:colour-checker`, any other `chart:NAME` (a
-/// gray chart, the same in every channel), or an image file (PNG or JPEG,
-/// 8- or 16-bit; RGB channels as they are, gray replicated, 16-bit scaled
-/// to 0..255 levels). Levels are the file's values, as the monochrome
-/// simulator takes them.
+/// gray chart, the same in every channel), or an image file (PNG, JPEG or
+/// TIFF, 8- or 16-bit; RGB channels as they are, gray replicated, 16-bit
+/// divided by 257: [`crate::simulate::scene::load_image_rgb`]). Levels are
+/// the file's values, as the monochrome simulator takes them.
 pub fn load_scene_rgb(spec: &str) -> Result<[Array2<f64>; 3]> {
     if let Some(name) = spec.strip_prefix("chart:") {
         if name == COLOUR_CHART {
@@ -102,30 +102,5 @@ pub fn load_scene_rgb(spec: &str) -> Result<[Array2<f64>; 3]> {
         let g = chart.render();
         return Ok([g.clone(), g.clone(), g]);
     }
-    load_rgb_file(std::path::Path::new(spec))
-}
-
-fn load_rgb_file(path: &std::path::Path) -> Result<[Array2<f64>; 3]> {
-    let bytes = crate::io::read_capped(
-        path,
-        crate::limits::max_memory_bytes()?,
-        "an image file (the memory limit bounds it)",
-    )?;
-    let img = image::load_from_memory(&bytes).map_err(|e| {
-        Error::format(
-            path,
-            format!("cannot decode as an image ({e}); valid for a colour scene: PNG or JPEG"),
-        )
-    })?;
-    let (w, h) = (img.width() as usize, img.height() as usize);
-    crate::limits::check_memory(
-        format!("{}: a colour scene of {w}x{h} pixels", path.display()),
-        crate::limits::array_bytes(&[w, h, 4], std::mem::size_of::<f64>()),
-    )?;
-    let rgb = img.to_rgb32f();
-    Ok(std::array::from_fn(|ch| {
-        Array2::from_shape_fn((h, w), |(r, c)| {
-            f64::from(rgb.get_pixel(c as u32, r as u32).0[ch]) * 255.0
-        })
-    }))
+    crate::simulate::scene::load_image_rgb(std::path::Path::new(spec))
 }

@@ -11,6 +11,8 @@
 //! `rgb2gray` does (Rec. 601 weights `0.298936, 0.587043, 0.114021`, the first
 //! row of the inverse NTSC matrix, rounded back to the image's integer type),
 //! so `lena_color_512` gives exactly the gray `lena.png`. Alpha is ignored.
+//! A colour scene ([`load_image_rgb`], for the colour simulator) keeps R, G
+//! and B at the same levels (a gray image replicated).
 //!
 //! # Sampling
 //!
@@ -181,9 +183,90 @@ fn luma(rgb: [f64; 3], max: f64) -> f64 {
     y.round().clamp(0.0, max)
 }
 
-/// Loads an image file as scene levels. The format is found from the content
+/// An image file's samples: `channels` interleaved per pixel (1 gray, 2
+/// gray + alpha, 3 RGB, 4 RGBA), unsigned integers of full scale `max`.
+struct Samples<T> {
+    width: usize,
+    height: usize,
+    channels: usize,
+    max: f64,
+    data: Vec<T>,
+}
+
+/// 8- or 16-bit samples.
+enum AnySamples {
+    U8(Samples<u8>),
+    U16(Samples<u16>),
+}
+
+impl<T: Copy + Into<f64>> Samples<T> {
+    /// Checks the sample count and the memory for `planes` planes of f64.
+    fn check(&self, path: &Path, planes: usize) -> Result<()> {
+        let (width, height, channels) = (self.width, self.height, self.channels);
+        crate::limits::check_memory(
+            format!("{}: a scene of {width}x{height} pixels", path.display()),
+            crate::limits::array_bytes(&[width, height, planes], std::mem::size_of::<f64>()),
+        )?;
+        let want = width
+            .checked_mul(height)
+            .and_then(|p| p.checked_mul(channels));
+        if want != Some(self.data.len()) {
+            return Err(Error::format(
+                path,
+                format!(
+                    "{} samples for a {width}x{height} image with {channels} channels",
+                    self.data.len()
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// The pixel at `(r, c)`.
+    fn px(&self, r: usize, c: usize) -> &[T] {
+        &self.data[(r * self.width + c) * self.channels..][..self.channels]
+    }
+
+    /// 8-bit images are used as they are; 16-bit ones are divided by 257.
+    fn divisor(&self) -> f64 {
+        if self.max > 255.0 { 257.0 } else { 1.0 }
+    }
+
+    /// Scene levels: gray as it is, colour as its luma ([`luma`]).
+    fn levels(&self, path: &Path) -> Result<Array2<f64>> {
+        self.check(path, 1)?;
+        let divisor = self.divisor();
+        Ok(Array2::from_shape_fn(
+            (self.height, self.width),
+            |(r, c)| {
+                let px = self.px(r, c);
+                let v = if self.channels >= 3 {
+                    luma([px[0].into(), px[1].into(), px[2].into()], self.max)
+                } else {
+                    px[0].into()
+                };
+                if divisor == 1.0 { v } else { v / divisor }
+            },
+        ))
+    }
+
+    /// R, G, B scene levels (gray replicated, alpha dropped).
+    fn rgb_levels(&self, path: &Path) -> Result<[Array2<f64>; 3]> {
+        self.check(path, 3)?;
+        let divisor = self.divisor();
+        let colour = self.channels >= 3;
+        Ok(std::array::from_fn(|ch| {
+            Array2::from_shape_fn((self.height, self.width), |(r, c)| {
+                let v: f64 = self.px(r, c)[if colour { ch } else { 0 }].into();
+                v / divisor
+            })
+        }))
+    }
+}
+
+/// Decodes an image file's samples. The format is found from the content
 /// (TIFF by its magic number, everything else through the `image` crate).
-pub fn load_image(path: &Path) -> Result<Array2<f64>> {
+fn decode_samples(path: &Path) -> Result<AnySamples> {
     let bytes = crate::io::read_capped(
         path,
         crate::limits::max_memory_bytes()?,
@@ -201,46 +284,26 @@ pub fn load_image(path: &Path) -> Result<Array2<f64>> {
     }
 }
 
-/// Builds levels from interleaved samples with `channels` per pixel (1 = gray,
-/// 2 = gray + alpha, 3 = RGB, 4 = RGBA) at integer full scale `max`.
-fn levels_from_samples<T: Copy + Into<f64>>(
-    path: &Path,
-    width: usize,
-    height: usize,
-    channels: usize,
-    max: f64,
-    samples: &[T],
-) -> Result<Array2<f64>> {
-    crate::limits::check_memory(
-        format!("{}: a scene of {width}x{height} pixels", path.display()),
-        crate::limits::array_bytes(&[width, height], std::mem::size_of::<f64>()),
-    )?;
-    let want = width
-        .checked_mul(height)
-        .and_then(|p| p.checked_mul(channels));
-    if want != Some(samples.len()) {
-        return Err(Error::format(
-            path,
-            format!(
-                "{} samples for a {width}x{height} image with {channels} channels",
-                samples.len()
-            ),
-        ));
+/// Loads an image file as scene levels (PNG, JPEG or TIFF; 8- or 16-bit
+/// gray or RGB, with or without alpha; colour as its luma).
+pub fn load_image(path: &Path) -> Result<Array2<f64>> {
+    match decode_samples(path)? {
+        AnySamples::U8(s) => s.levels(path),
+        AnySamples::U16(s) => s.levels(path),
     }
-    // 8-bit images are used as they are; 16-bit ones are divided by 257.
-    let divisor = if max > 255.0 { 257.0 } else { 1.0 };
-    Ok(Array2::from_shape_fn((height, width), |(r, c)| {
-        let px = &samples[(r * width + c) * channels..][..channels];
-        let v = if channels >= 3 {
-            luma([px[0].into(), px[1].into(), px[2].into()], max)
-        } else {
-            px[0].into()
-        };
-        if divisor == 1.0 { v } else { v / divisor }
-    }))
 }
 
-fn decode_tiff(path: &Path, bytes: &[u8]) -> Result<Array2<f64>> {
+/// Loads an image file as R, G, B scene levels, each `(rows, cols)`: the
+/// formats of [`load_image`], a gray image replicated into the three
+/// channels, 16-bit values divided by 257 as for gray.
+pub fn load_image_rgb(path: &Path) -> Result<[Array2<f64>; 3]> {
+    match decode_samples(path)? {
+        AnySamples::U8(s) => s.rgb_levels(path),
+        AnySamples::U16(s) => s.rgb_levels(path),
+    }
+}
+
+fn decode_tiff(path: &Path, bytes: &[u8]) -> Result<AnySamples> {
     use tiff::ColorType;
     use tiff::decoder::{Decoder, DecodingResult};
     let err = |e: tiff::TiffError| Error::format(path, format!("TIFF: {e}"));
@@ -261,10 +324,22 @@ fn decode_tiff(path: &Path, bytes: &[u8]) -> Result<Array2<f64>> {
             ));
         }
     };
-    let (w, h) = (w as usize, h as usize);
+    let (width, height) = (w as usize, h as usize);
     match dec.read_image().map_err(err)? {
-        DecodingResult::U8(v) => levels_from_samples(path, w, h, channels, 255.0, &v),
-        DecodingResult::U16(v) => levels_from_samples(path, w, h, channels, 65535.0, &v),
+        DecodingResult::U8(data) => Ok(AnySamples::U8(Samples {
+            width,
+            height,
+            channels,
+            max: 255.0,
+            data,
+        })),
+        DecodingResult::U16(data) => Ok(AnySamples::U16(Samples {
+            width,
+            height,
+            channels,
+            max: 65535.0,
+            data,
+        })),
         _ => Err(Error::format(
             path,
             "TIFF sample format is not unsigned 8 or 16 bit (valid: 8- or 16-bit unsigned integers)",
@@ -272,7 +347,7 @@ fn decode_tiff(path: &Path, bytes: &[u8]) -> Result<Array2<f64>> {
     }
 }
 
-fn decode_other(path: &Path, bytes: &[u8]) -> Result<Array2<f64>> {
+fn decode_other(path: &Path, bytes: &[u8]) -> Result<AnySamples> {
     use image::DynamicImage as D;
     let img = image::load_from_memory(bytes).map_err(|e| {
         Error::format(
@@ -280,16 +355,34 @@ fn decode_other(path: &Path, bytes: &[u8]) -> Result<Array2<f64>> {
             format!("cannot decode as an image ({e}); valid: PNG, JPEG or TIFF"),
         )
     })?;
-    let (w, h) = (img.width() as usize, img.height() as usize);
-    match &img {
-        D::ImageLuma8(b) => levels_from_samples(path, w, h, 1, 255.0, b.as_raw()),
-        D::ImageLumaA8(b) => levels_from_samples(path, w, h, 2, 255.0, b.as_raw()),
-        D::ImageRgb8(b) => levels_from_samples(path, w, h, 3, 255.0, b.as_raw()),
-        D::ImageRgba8(b) => levels_from_samples(path, w, h, 4, 255.0, b.as_raw()),
-        D::ImageLuma16(b) => levels_from_samples(path, w, h, 1, 65535.0, b.as_raw()),
-        D::ImageLumaA16(b) => levels_from_samples(path, w, h, 2, 65535.0, b.as_raw()),
-        D::ImageRgb16(b) => levels_from_samples(path, w, h, 3, 65535.0, b.as_raw()),
-        D::ImageRgba16(b) => levels_from_samples(path, w, h, 4, 65535.0, b.as_raw()),
+    let (width, height) = (img.width() as usize, img.height() as usize);
+    let eight = |channels, data: Vec<u8>| {
+        AnySamples::U8(Samples {
+            width,
+            height,
+            channels,
+            max: 255.0,
+            data,
+        })
+    };
+    let sixteen = |channels, data: Vec<u16>| {
+        AnySamples::U16(Samples {
+            width,
+            height,
+            channels,
+            max: 65535.0,
+            data,
+        })
+    };
+    match img {
+        D::ImageLuma8(b) => Ok(eight(1, b.into_raw())),
+        D::ImageLumaA8(b) => Ok(eight(2, b.into_raw())),
+        D::ImageRgb8(b) => Ok(eight(3, b.into_raw())),
+        D::ImageRgba8(b) => Ok(eight(4, b.into_raw())),
+        D::ImageLuma16(b) => Ok(sixteen(1, b.into_raw())),
+        D::ImageLumaA16(b) => Ok(sixteen(2, b.into_raw())),
+        D::ImageRgb16(b) => Ok(sixteen(3, b.into_raw())),
+        D::ImageRgba16(b) => Ok(sixteen(4, b.into_raw())),
         other => Err(Error::format(
             path,
             format!(
@@ -743,6 +836,60 @@ mod tests {
             .filter(|(a, b)| a != b)
             .count();
         assert_eq!(differ, 0, "{differ} pixels differ from MATLAB rgb2gray");
+        // in colour, too, the PNG and the TIFF are the same scene
+        assert_eq!(
+            load_image_rgb(&d.join("lena_color_512.png")).unwrap(),
+            load_image_rgb(&d.join("lena_color_512.tif")).unwrap()
+        );
+    }
+
+    /// Colour scenes: an 8-bit RGB PNG, the same at 16 bits in a TIFF
+    /// (x257) and a 16-bit RGBA PNG give the same R, G, B levels; a gray
+    /// image is replicated.
+    #[test]
+    fn rgb_scenes_load_alike_from_png_and_tiff() {
+        let dir = tempfile::tempdir().unwrap();
+        let (w, h) = (5u32, 3u32);
+        let rgb8: Vec<u8> = (0..w * h * 3).map(|v| (v * 17 % 256) as u8).collect();
+        let png = dir.path().join("c.png");
+        image::RgbImage::from_raw(w, h, rgb8.clone())
+            .unwrap()
+            .save(&png)
+            .unwrap();
+        let rgb16: Vec<u16> = rgb8.iter().map(|&v| u16::from(v) * 257).collect();
+        let tif = dir.path().join("c.tif");
+        {
+            let f = std::fs::File::create(&tif).unwrap();
+            let mut enc = tiff::encoder::TiffEncoder::new(f).unwrap();
+            enc.write_image::<tiff::encoder::colortype::RGB16>(w, h, &rgb16)
+                .unwrap();
+        }
+        let rgba16: Vec<u16> = rgb16
+            .chunks(3)
+            .flat_map(|px| [px[0], px[1], px[2], 7])
+            .collect();
+        let png16 = dir.path().join("c16.png");
+        image::ImageBuffer::<image::Rgba<u16>, _>::from_raw(w, h, rgba16)
+            .unwrap()
+            .save(&png16)
+            .unwrap();
+        for p in [&png, &tif, &png16] {
+            let c = load_image_rgb(p).unwrap();
+            for (ch, plane) in c.iter().enumerate() {
+                assert_eq!(plane.dim(), (h as usize, w as usize));
+                for ((r, col), &v) in plane.indexed_iter() {
+                    let want = f64::from(rgb8[(r * w as usize + col) * 3 + ch]);
+                    assert_eq!(v, want, "{} ch {ch} at ({r}, {col})", p.display());
+                }
+            }
+        }
+        let gray = dir.path().join("g.png");
+        image::GrayImage::from_raw(w, h, rgb8[..(w * h) as usize].to_vec())
+            .unwrap()
+            .save(&gray)
+            .unwrap();
+        let g = load_image_rgb(&gray).unwrap();
+        assert!(g[0] == g[1] && g[1] == g[2] && g[0] == load_image(&gray).unwrap());
     }
 
     #[test]
