@@ -24,10 +24,11 @@
 //! converts. Output images are photocurrent estimates in DV at the full exposure
 //! `N * tau_s` (see [`crate::estimate`]).
 
-use ndarray::{Array3, ArrayView2, ArrayView3, Axis, CowArray, Ix3, s};
+use ndarray::{Array3, ArrayRef3, ArrayView2, ArrayView3, Axis, CowArray, Ix3, s};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
+use crate::io::mapped::MappedF32;
 use crate::pixel_maps::PixelMaps;
 
 /// The value of the sidecar's `format` field.
@@ -604,15 +605,44 @@ fn check_values(data: ArrayView3<f32>, meta: &StackMeta) -> Result<()> {
 
 /// A validated stack: `N + 1` frames (capture, row, col) and their sidecar.
 ///
-/// The frames are either owned ([`CaptureStack::new`], a `CaptureStack<'static>`)
-/// or borrowed from memory the caller keeps ([`CaptureStack::from_view`], e.g. a
-/// numpy array read without a copy); every stage reads them through
-/// [`CaptureStack::data`] alike.
+/// The frames are owned ([`CaptureStack::new`], a `CaptureStack<'static>`),
+/// borrowed from memory the caller keeps ([`CaptureStack::from_view`], e.g. a
+/// numpy array read without a copy), or a read-only memory map of a stack
+/// file ([`crate::io::stack_file::read_stack`] of a `.npy` of f32, a
+/// `CaptureStack<'static>` that holds its mapping); every stage reads them
+/// through [`CaptureStack::data`] alike.
 #[derive(Debug, Clone)]
 pub struct CaptureStack<'a> {
-    data: CowArray<'a, f32, Ix3>,
+    data: Frames<'a>,
     meta: StackMeta,
     maps: PixelMaps,
+}
+
+/// Where a stack's frames are.
+#[derive(Debug, Clone)]
+enum Frames<'a> {
+    /// Owned or borrowed.
+    Array(CowArray<'a, f32, Ix3>),
+    /// A mapped file's values, and a view of them in C order. The view's
+    /// lifetime is a stand-in: the values live as long as the mapping beside
+    /// it, and the view is only handed out reborrowed ([`Frames::view`]).
+    Mapped {
+        _map: MappedF32,
+        view: ArrayView3<'static, f32>,
+    },
+}
+
+impl Frames<'_> {
+    fn array(&self) -> &ArrayRef3<f32> {
+        match self {
+            Frames::Array(a) => a,
+            Frames::Mapped { view, .. } => view,
+        }
+    }
+
+    fn view(&self) -> ArrayView3<'_, f32> {
+        self.array().view()
+    }
 }
 
 impl CaptureStack<'static> {
@@ -624,7 +654,29 @@ impl CaptureStack<'static> {
     /// `-(2^adc_bits - 1)` once the reset read is subtracted, to within half
     /// a code).
     pub fn new(data: Array3<f32>, meta: StackMeta) -> Result<Self> {
-        Self::checked(CowArray::from(data), meta)
+        Self::checked(Frames::Array(CowArray::from(data)), meta)
+    }
+
+    /// A stack over a mapped file's values (C order, `dim`) that the reader
+    /// has checked for `meta` ([`CaptureStack::values_prechecked`]).
+    pub(crate) fn mapped_prechecked(
+        map: MappedF32,
+        dim: (usize, usize, usize),
+        meta: StackMeta,
+    ) -> Result<Self> {
+        let values = map.as_slice();
+        // SAFETY: the values are in the mapping, which `Frames::Mapped`
+        // holds beside the view (clones share it), so they live as long as
+        // the view; the view is never handed out with this lifetime.
+        let values: &'static [f32] =
+            unsafe { std::slice::from_raw_parts(values.as_ptr(), values.len()) };
+        let view = ArrayView3::from_shape(dim, values).map_err(|_| {
+            Error::InvalidStack(format!(
+                "a mapping of {} values for frames of {dim:?}",
+                values.len()
+            ))
+        })?;
+        Self::prechecked(Frames::Mapped { _map: map, view }, meta)
     }
 }
 
@@ -633,11 +685,11 @@ impl<'a> CaptureStack<'a> {
     /// the checks of [`CaptureStack::new`]. Any memory layout is accepted
     /// (strided or not); C order reads fastest.
     pub fn from_view(data: ArrayView3<'a, f32>, meta: StackMeta) -> Result<Self> {
-        Self::checked(CowArray::from(data), meta)
+        Self::checked(Frames::Array(CowArray::from(data)), meta)
     }
 
-    fn checked(data: CowArray<'a, f32, Ix3>, meta: StackMeta) -> Result<Self> {
-        let stack = Self::values_prechecked(data, meta)?;
+    fn checked(data: Frames<'a>, meta: StackMeta) -> Result<Self> {
+        let stack = Self::prechecked(data, meta)?;
         check_values(stack.data.view(), &stack.meta)?;
         Ok(stack)
     }
@@ -646,8 +698,12 @@ impl<'a> CaptureStack<'a> {
     /// checked with [`ValueCheck`] for this `meta` as it read them: the
     /// sidecar and the shape are checked here, the values not again.
     pub(crate) fn values_prechecked(data: CowArray<'a, f32, Ix3>, meta: StackMeta) -> Result<Self> {
+        Self::prechecked(Frames::Array(data), meta)
+    }
+
+    fn prechecked(data: Frames<'a>, meta: StackMeta) -> Result<Self> {
         meta.validate()?;
-        let (frames, rows, cols) = data.dim();
+        let (frames, rows, cols) = data.view().dim();
         if frames < 3 {
             return Err(Error::InvalidStack(format!(
                 "{frames} frames: need the reset read plus at least 2 captures (shape (N+1, rows, cols) with N >= 2)"
@@ -721,14 +777,20 @@ impl<'a> CaptureStack<'a> {
     }
 
     /// The frames, axis order (capture, row, col), in the stored units.
-    pub fn data(&self) -> &CowArray<'a, f32, Ix3> {
-        &self.data
+    pub fn data(&self) -> &ArrayRef3<f32> {
+        self.data.array()
     }
 
     /// Whether the frames are borrowed ([`CaptureStack::from_view`]) rather
-    /// than owned.
+    /// than owned or mapped.
     pub fn is_borrowed(&self) -> bool {
-        self.data.is_view()
+        matches!(&self.data, Frames::Array(a) if a.is_view())
+    }
+
+    /// Whether the frames are a memory map of the stack's file rather than
+    /// in memory of their own (see [`crate::io::stack_file::ReadOptions::map`]).
+    pub fn is_mapped(&self) -> bool {
+        matches!(self.data, Frames::Mapped { .. })
     }
 
     /// The sidecar.
@@ -743,22 +805,26 @@ impl<'a> CaptureStack<'a> {
 
     /// Takes the stack apart (copies borrowed frames; the maps are dropped).
     pub fn into_parts(self) -> (Array3<f32>, StackMeta) {
-        (self.data.into_owned(), self.meta)
+        let data = match self.data {
+            Frames::Array(a) => a.into_owned(),
+            Frames::Mapped { view, .. } => view.to_owned(),
+        };
+        (data, self.meta)
     }
 
     /// Number of captures `N` (frames minus the reset read).
     pub fn captures(&self) -> usize {
-        self.data.dim().0 - 1
+        self.data().dim().0 - 1
     }
 
     /// Rows of the sensor.
     pub fn rows(&self) -> usize {
-        self.data.dim().1
+        self.data().dim().1
     }
 
     /// Columns of the sensor.
     pub fn cols(&self) -> usize {
-        self.data.dim().2
+        self.data().dim().2
     }
 
     /// Electrons per stored unit.
@@ -768,7 +834,7 @@ impl<'a> CaptureStack<'a> {
 
     /// Frame `k` (0 = reset) in stored units.
     pub fn frame(&self, k: usize) -> ArrayView2<'_, f32> {
-        self.data.index_axis(Axis(0), k)
+        self.data.view().index_axis_move(Axis(0), k)
     }
 
     /// Per-capture charge increments of one pixel in electrons, corrected for the
@@ -791,6 +857,7 @@ impl<'a> CaptureStack<'a> {
         let n = self.captures();
         debug_assert_eq!(out.len(), n);
         debug_assert_eq!(well_out.len(), n + 1);
+        let data = self.data();
         let e = self.electrons_per_unit();
         // With CDS applied before the ADC, the reset read is exactly 0 and only
         // reads 1..=N carry the quantizer's mean offset; without it, the offsets
@@ -803,13 +870,13 @@ impl<'a> CaptureStack<'a> {
         let base = if self.meta.cds_applied {
             0.0
         } else {
-            f64::from(self.data[[0, row, col]])
+            f64::from(data[[0, row, col]])
         };
         match self.meta.mode {
             ReadMode::Nondestructive => {
                 well_out[0] = 0.0;
                 for k in 1..=n {
-                    well_out[k] = (f64::from(self.data[[k, row, col]]) - base) * e - off;
+                    well_out[k] = (f64::from(data[[k, row, col]]) - base) * e - off;
                     out[k - 1] = well_out[k] - well_out[k - 1];
                 }
             }
@@ -821,8 +888,7 @@ impl<'a> CaptureStack<'a> {
                 };
                 well_out[0] = 0.0;
                 for k in 1..=n {
-                    out[k - 1] =
-                        (f64::from(self.data[[k, row, col]]) - base) * e - off - dark_offset;
+                    out[k - 1] = (f64::from(data[[k, row, col]]) - base) * e - off - dark_offset;
                     well_out[k] = out[k - 1];
                 }
             }
@@ -846,7 +912,8 @@ impl<'a> CaptureStack<'a> {
         debug_assert!(col0 + out.len() <= self.cols());
         let e = self.electrons_per_unit();
         let cols = col0..col0 + out.len();
-        let read = self.data.slice(s![k, row, cols.clone()]);
+        let data = self.data();
+        let read = data.slice(s![k, row, cols.clone()]);
         if self.meta.cds_applied {
             let off = self.meta.adc_offset_e();
             let to_e = |x: f32| f64::from(x) * e - off;
@@ -863,7 +930,7 @@ impl<'a> CaptureStack<'a> {
                 }
             }
         } else {
-            let reset = self.data.slice(s![0, row, cols]);
+            let reset = data.slice(s![0, row, cols]);
             let to_e = |x: f32, b: f32| (f64::from(x) - f64::from(b)) * e;
             match (read.as_slice(), reset.as_slice()) {
                 (Some(read), Some(reset)) => {

@@ -135,7 +135,12 @@ pub fn run(args: Args) -> Result<()> {
     let started = Instant::now();
     let stack = match &args.stack {
         Some(path) => {
-            let loaded = super::read_stack_with_meta(path, None)?;
+            // the runs get no truth motion: the dense field is not read
+            let opts = multicapture::io::stack_file::ReadOptions {
+                motion_field: false,
+                ..Default::default()
+            };
+            let loaded = super::read_stack_with(path, None, opts)?;
             stages.push(("load".to_string(), started.elapsed().as_secs_f64()));
             loaded.stack
         }

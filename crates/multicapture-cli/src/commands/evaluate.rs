@@ -39,7 +39,13 @@ pub fn run(args: Args) -> Result<()> {
             args.truth.display()
         );
     }
-    let loaded = stack_file::read_stack(&args.truth, None)?;
+    // the metrics need the truth image and the sidecar, not the dense
+    // motion truth (twice the stack)
+    let opts = stack_file::ReadOptions {
+        motion_field: false,
+        ..Default::default()
+    };
+    let loaded = stack_file::read_stack_with(&args.truth, None, opts)?;
     if loaded.stack.meta().cfa.is_some() {
         return evaluate_colour(&args, &loaded, &mut out);
     }

@@ -5,6 +5,7 @@ use std::path::PathBuf;
 use std::io::Write;
 
 use anyhow::Result;
+use multicapture::io::stack_file::{FrameStats, ReadOptions};
 
 /// Flags of `info`.
 #[derive(clap::Args)]
@@ -25,8 +26,18 @@ pub fn run(args: Args) -> Result<()> {
     if multicapture::io::raw::is_raw_input(&args.stack) {
         return raw_info(&mut out, &args);
     }
-    let loaded = super::read_stack_with_meta(&args.stack, args.meta.as_deref())?;
-    print_stack(&mut out, &loaded)
+    let (loaded, stats) =
+        super::read_stack_with_stats(&args.stack, args.meta.as_deref(), without_motion())?;
+    print_stack(&mut out, &loaded, &stats)
+}
+
+/// `info` does not show the dense motion truth (twice the stack's size):
+/// it is not read.
+fn without_motion() -> ReadOptions {
+    ReadOptions {
+        motion_field: false,
+        ..ReadOptions::default()
+    }
 }
 
 /// `info` of camera raw files: what each holds, then the stack they make
@@ -48,7 +59,11 @@ fn raw_info(out: &mut impl Write, args: &Args) -> Result<()> {
         writeln!(out, "not a stack: {why}")?;
         return Ok(());
     }
-    let loaded = super::read_stack_as(&args.stack, args.meta.as_deref(), true)?;
+    let opts = ReadOptions {
+        uncalibrated: true,
+        ..without_motion()
+    };
+    let (loaded, stats) = super::read_stack_with_stats(&args.stack, args.meta.as_deref(), opts)?;
     if let Some(info) = &loaded.raw {
         writeln!(
             out,
@@ -64,7 +79,7 @@ fn raw_info(out: &mut impl Write, args: &Args) -> Result<()> {
             loaded.uncalibrated.join(" and ")
         )?;
     }
-    print_stack(out, &loaded)
+    print_stack(out, &loaded, &stats)
 }
 
 /// One raw file's description.
@@ -107,10 +122,11 @@ fn print_raw_frame(out: &mut impl Write, f: &multicapture::io::raw::RawFrameInfo
     Ok(())
 }
 
-/// `info` of a stack that has been read.
+/// `info` of a stack that has been read, and its frames' statistics.
 fn print_stack(
     out: &mut impl Write,
     loaded: &multicapture::io::stack_file::LoadedStack,
+    stats: &[FrameStats],
 ) -> Result<()> {
     let stack = &loaded.stack;
     let (frames, rows, cols) = stack.data().dim();
@@ -164,98 +180,16 @@ fn print_stack(
         "{:>6} {:>12} {:>12} {:>12} {:>12}",
         "frame", "min", "max", "mean", "std"
     )?;
-    for k in 0..frames {
-        let FrameStats { lo, hi, sum, sum2 } = frame_stats(stack.frame(k));
-        let n = (rows * cols) as f64;
-        let mean = sum / n;
-        let var = if n > 1.0 {
-            ((sum2 - n * mean * mean) / (n - 1.0)).max(0.0)
-        } else {
-            0.0
-        };
+    for (k, st) in stats.iter().enumerate() {
         writeln!(
             out,
-            "{k:>6} {lo:>12.3} {hi:>12.3} {mean:>12.3} {:>12.3}",
-            var.sqrt()
+            "{k:>6} {:>12.3} {:>12.3} {:>12.3} {:>12.3}",
+            st.min,
+            st.max,
+            st.mean(),
+            st.std()
         )?;
     }
     super::print_warnings(&loaded.warnings());
     Ok(())
-}
-
-/// Extremes and sums of one frame's values.
-#[derive(Clone, Copy)]
-struct FrameStats {
-    lo: f64,
-    hi: f64,
-    sum: f64,
-    sum2: f64,
-}
-
-/// Lanes of the per-row sums (independent accumulators the compiler
-/// can vectorise).
-const LANES: usize = 8;
-
-/// [`FrameStats`] of a frame: rows in parallel, each summed in f64 over
-/// [`LANES`] lanes, the rows' sums added in row order (the same numbers
-/// whatever the threads).
-fn frame_stats(frame: ndarray::ArrayView2<f32>) -> FrameStats {
-    use rayon::prelude::*;
-    let row_stats = |row: ndarray::ArrayView1<f32>| {
-        let (mut lo, mut hi) = ([f32::INFINITY; LANES], [f32::NEG_INFINITY; LANES]);
-        let (mut s, mut s2) = ([0.0f64; LANES], [0.0f64; LANES]);
-        let owned;
-        let values = match row.as_slice() {
-            Some(v) => v,
-            None => {
-                owned = row.to_vec();
-                &owned
-            }
-        };
-        let mut blocks = values.chunks_exact(LANES);
-        for block in &mut blocks {
-            let block: &[f32; LANES] = block.try_into().expect("chunks_exact gives LANES");
-            // the values are finite (checked on reading): plain comparisons
-            for l in 0..LANES {
-                let v = block[l];
-                lo[l] = if v < lo[l] { v } else { lo[l] };
-                hi[l] = if v > hi[l] { v } else { hi[l] };
-                let x = f64::from(v);
-                s[l] += x;
-                s2[l] += x * x;
-            }
-        }
-        for &v in blocks.remainder() {
-            lo[0] = lo[0].min(v);
-            hi[0] = hi[0].max(v);
-            let x = f64::from(v);
-            s[0] += x;
-            s2[0] += x * x;
-        }
-        FrameStats {
-            lo: f64::from(lo.into_iter().fold(f32::INFINITY, f32::min)),
-            hi: f64::from(hi.into_iter().fold(f32::NEG_INFINITY, f32::max)),
-            sum: s.iter().sum(),
-            sum2: s2.iter().sum(),
-        }
-    };
-    let rows: Vec<FrameStats> = frame
-        .axis_iter(ndarray::Axis(0))
-        .into_par_iter()
-        .map(row_stats)
-        .collect();
-    rows.into_iter().fold(
-        FrameStats {
-            lo: f64::INFINITY,
-            hi: f64::NEG_INFINITY,
-            sum: 0.0,
-            sum2: 0.0,
-        },
-        |a, r| FrameStats {
-            lo: a.lo.min(r.lo),
-            hi: a.hi.max(r.hi),
-            sum: a.sum + r.sum,
-            sum2: a.sum2 + r.sum2,
-        },
-    )
 }

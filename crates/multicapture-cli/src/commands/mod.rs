@@ -12,36 +12,41 @@ pub mod simulate;
 
 use std::path::Path;
 
-use multicapture::io::stack_file::{self, LoadedStack};
+use multicapture::io::stack_file::{self, LoadedStack, ReadOptions};
 
-/// Reads a stack for a command that takes `--meta`: a sidecar missing beside
-/// the data gets the hint to pass one. What the stack was read without (a
-/// truth file the sidecar names that does not exist) is in
-/// [`LoadedStack::warnings`], for the command to print once it has
-/// succeeded (a failed command prints one line).
-pub fn read_stack_with_meta(stack: &Path, meta: Option<&Path>) -> anyhow::Result<LoadedStack> {
-    read_stack_as(stack, meta, false)
-}
-
-/// [`read_stack_with_meta`] that, with `uncalibrated`, also reads a stack
-/// whose sidecar leaves gain or read noise null
-/// ([`stack_file::read_stack_uncalibrated`]).
-pub fn read_stack_as(
+/// Reads a stack for a command that takes `--meta` ([`ReadOptions`]: e.g.
+/// without the dense motion truth, or a stack whose sidecar leaves gain or
+/// read noise null): a sidecar missing beside the data gets the hint to
+/// pass one. What the stack was read without (a truth file the sidecar
+/// names that does not exist) is in [`LoadedStack::warnings`], for the
+/// command to print once it has succeeded (a failed command prints one
+/// line).
+pub fn read_stack_with(
     stack: &Path,
     meta: Option<&Path>,
-    uncalibrated: bool,
+    opts: ReadOptions,
 ) -> anyhow::Result<LoadedStack> {
-    let read = if uncalibrated {
-        stack_file::read_stack_uncalibrated(stack, meta)
-    } else {
-        stack_file::read_stack(stack, meta)
-    };
-    read.map_err(|e| match e {
+    stack_file::read_stack_with(stack, meta, opts).map_err(hint_meta)
+}
+
+/// [`read_stack_with`] and the statistics of each frame
+/// ([`stack_file::read_stack_with_stats`]).
+pub fn read_stack_with_stats(
+    stack: &Path,
+    meta: Option<&Path>,
+    opts: ReadOptions,
+) -> anyhow::Result<(LoadedStack, Vec<stack_file::FrameStats>)> {
+    stack_file::read_stack_with_stats(stack, meta, opts).map_err(hint_meta)
+}
+
+/// A missing sidecar's error with the hint to pass one.
+fn hint_meta(e: multicapture::Error) -> anyhow::Error {
+    match e {
         multicapture::Error::MissingSidecar { .. } => {
             anyhow::anyhow!("{e}, or pass --meta FILE.json")
         }
         other => other.into(),
-    })
+    }
 }
 
 /// Prints each warning as a `warning: ` line on stderr.

@@ -6,6 +6,7 @@ use anyhow::{Context, Result, anyhow, bail};
 use multicapture::colour;
 use multicapture::io::image_file;
 use multicapture::io::raw::{CameraColour, DngMetadata, write_linear_dng};
+use multicapture::io::stack_file::ReadOptions;
 use multicapture::pipeline::{self, EstimatorKind, MotionMethod, ReconstructOptions};
 
 use super::batch;
@@ -273,7 +274,13 @@ pub fn run_one(
 
     let load_started = std::time::Instant::now();
     let mut loaded = if job.burst.is_empty() {
-        super::read_stack_as(&job.stack, meta, calibrate)?
+        // only the oracle motion uses the dense truth field (twice the stack)
+        let read = ReadOptions {
+            uncalibrated: calibrate,
+            motion_field: opts.motion == MotionMethod::Oracle,
+            ..ReadOptions::default()
+        };
+        super::read_stack_with(&job.stack, meta, read)?
     } else {
         multicapture::io::raw::read_raw_burst(&job.burst, meta, calibrate)?
     };

@@ -428,6 +428,27 @@ pub(crate) fn read_npy_checked<D: Dimension>(
     Ok((a, bad))
 }
 
+/// A `.npy` file whose values can be used where they lie, mapped
+/// read-only ([`super::mapped`]) instead of read: f32 in the machine's byte
+/// order, C order, aligned. Returns the mapping and the shape, or `None`
+/// for any other file (read it with [`read_npy_checked`]). The header is
+/// checked as [`read_npy_f32_dim`] checks it; the values are not.
+pub(crate) fn map_npy<D: Dimension>(
+    path: &Path,
+    what: &str,
+) -> Result<Option<(super::mapped::MappedF32, Vec<usize>)>> {
+    let npy = open_npy(path)?;
+    if D::NDIM.is_some_and(|n| n != npy.shape.len()) {
+        return Err(wrong_dimensions::<D>(path, &npy.shape, what));
+    }
+    if npy.fortran || !npy.dtype.is_native_f32() {
+        return Ok(None);
+    }
+    let len: usize = npy.shape.iter().product();
+    let map = super::mapped::MappedF32::new(path, &npy.file, npy.data_start, len)?;
+    Ok(map.map(|m| (m, npy.shape)))
+}
+
 fn write_npy<A, S, D>(path: &Path, array: &ArrayBase<S, D>) -> Result<()>
 where
     A: WritableElement,

@@ -24,6 +24,7 @@
 pub mod atomic;
 pub mod fits;
 pub mod image_file;
+pub(crate) mod mapped;
 pub mod ramp_fits;
 pub mod raw;
 pub mod stack_file;

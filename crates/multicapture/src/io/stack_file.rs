@@ -32,14 +32,15 @@
 
 use std::path::{Path, PathBuf};
 
-use ndarray::{Array2, Array3, Array4, Axis, Ix2, Ix4};
+use ndarray::{Array2, Array3, Array4, ArrayView2, Axis, Ix2, Ix4};
 use rayon::prelude::*;
 
 use super::atomic::{StagedFile, stage};
 use super::image_file::{
-    extension, png_dimensions, read_npy_checked, read_npy_f32_dim, read_png, read_tiff_pages,
-    read_tiff_stack, tiff_decoder,
+    extension, map_npy, png_dimensions, read_npy_checked, read_npy_f32_dim, read_png,
+    read_tiff_pages, read_tiff_stack, tiff_decoder,
 };
+use super::mapped::MappedF32;
 use crate::error::{Error, Result};
 use crate::pixel_maps::PixelMaps;
 use crate::stack::{
@@ -168,20 +169,93 @@ const STACK_INPUTS: &str = "NAME.npy, NAME.json, an up-the-ramp NAME.fits, a mul
 /// non-finite values or too few captures ([`Error::InvalidStack`]), a truth
 /// image or motion field of the wrong shape, TIFF pages or folder frames of
 /// different sizes, and an empty folder.
+///
+/// A `.npy` of f32 in the machine's byte order is memory-mapped, not read
+/// ([`ReadOptions::map`]); [`read_stack_with`] reads without the dense
+/// motion truth, or into memory.
 pub fn read_stack(path: &Path, meta: Option<&Path>) -> Result<LoadedStack> {
-    read_stack_as(path, meta, false)
+    read_stack_with(path, meta, ReadOptions::default())
 }
 
 /// [`read_stack`] that also reads a stack whose sidecar leaves its gain or
 /// read noise null ([`LoadedStack::uncalibrated`] lists them; the stack
 /// holds placeholders for them), for [`crate::calibrate`] to measure.
 pub fn read_stack_uncalibrated(path: &Path, meta: Option<&Path>) -> Result<LoadedStack> {
-    read_stack_as(path, meta, true)
+    let opts = ReadOptions {
+        uncalibrated: true,
+        ..ReadOptions::default()
+    };
+    read_stack_with(path, meta, opts)
 }
 
-fn read_stack_as(path: &Path, meta: Option<&Path>, uncalibrated: bool) -> Result<LoadedStack> {
+/// How [`read_stack_with`] reads a stack.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ReadOptions {
+    /// Also read a stack whose sidecar leaves its gain or read noise null
+    /// (see [`read_stack_uncalibrated`]); default false.
+    pub uncalibrated: bool,
+    /// Read the dense motion truth the sidecar names into
+    /// [`LoadedStack::motion_field`] (default true). It is 2 f32 per pixel
+    /// and capture, twice the stack (1.5 GB at 12 MP x 16), and only the
+    /// oracle motion and motion metrics use it; when false the field is
+    /// `None` ([`LoadedStack::missing_motion_field`] still says whether the
+    /// file exists).
+    pub motion_field: bool,
+    /// Memory-map a `.npy` stack of f32 in the machine's byte order (C
+    /// order) instead of reading it into memory of its own (default true):
+    /// the frames are then the file's pages in the page cache, with no
+    /// copy ([`CaptureStack::is_mapped`]). The file must not change while
+    /// the stack is in use. Other files are read as with false.
+    pub map: bool,
+}
+
+impl Default for ReadOptions {
+    fn default() -> Self {
+        ReadOptions {
+            uncalibrated: false,
+            motion_field: true,
+            map: true,
+        }
+    }
+}
+
+/// [`read_stack`] with [`ReadOptions`].
+pub fn read_stack_with(path: &Path, meta: Option<&Path>, opts: ReadOptions) -> Result<LoadedStack> {
+    Ok(read_stack_stats(path, meta, opts, false)?.0)
+}
+
+/// [`read_stack_with`] and the statistics of each frame of the stack
+/// ([`frame_stats`]). A mapped stack's are computed in the pass that checks
+/// its values (each row visited once), others' after reading.
+pub fn read_stack_with_stats(
+    path: &Path,
+    meta: Option<&Path>,
+    opts: ReadOptions,
+) -> Result<(LoadedStack, Vec<FrameStats>)> {
+    let (loaded, stats) = read_stack_stats(path, meta, opts, true)?;
+    let stats = match stats {
+        Some(s) => s,
+        None => {
+            let data = loaded.stack.data();
+            (0..data.dim().0)
+                .map(|k| frame_stats(data.index_axis(Axis(0), k)))
+                .collect()
+        }
+    };
+    Ok((loaded, stats))
+}
+
+/// [`read_stack_with`], and with `stats` the frames' statistics where the
+/// reader computed them as it checked the values (a mapped stack).
+fn read_stack_stats(
+    path: &Path,
+    meta: Option<&Path>,
+    opts: ReadOptions,
+    stats: bool,
+) -> Result<(LoadedStack, Option<Vec<FrameStats>>)> {
+    let uncalibrated = opts.uncalibrated;
     if super::raw::is_raw_input(path) {
-        return super::raw::read_raw_stack(path, meta, uncalibrated);
+        return Ok((super::raw::read_raw_stack(path, meta, uncalibrated)?, None));
     }
     // A missing data file is reported as such, not as a missing sidecar beside it.
     if matches!(
@@ -270,17 +344,10 @@ fn read_stack_as(path: &Path, meta: Option<&Path>, uncalibrated: bool) -> Result
         });
     }
     let mut other_integrations = Vec::new();
-    // a .npy is checked as it is read; the first bad value, if any, is
-    // reported after the sidecar and the shape (as CaptureStack::new does)
-    let mut npy_checked = None;
-    let data = match &source {
-        Source::Npy(p) => {
-            let (data, bad) = read_npy_frames(p, &meta)?;
-            npy_checked = Some(bad);
-            data
-        }
-        Source::Tiff(p) => read_tiff_stack(p)?,
-        Source::Folder(p) => read_folder_frames(p)?,
+    let frames = match &source {
+        Source::Npy(p) => read_npy_frames(p, &meta, opts.map, stats)?,
+        Source::Tiff(p) => Frames::Unchecked(read_tiff_stack(p)?),
+        Source::Folder(p) => Frames::Unchecked(read_folder_frames(p)?),
         Source::Fits(_) => {
             let r = ramp.as_mut().map(|r| std::mem::take(&mut r.integrations));
             let mut ints = r.unwrap_or_default().into_iter();
@@ -288,21 +355,29 @@ fn read_stack_as(path: &Path, meta: Option<&Path>, uncalibrated: bool) -> Result
                 .next()
                 .ok_or_else(|| Error::format(&data_path, "no integration"))?;
             other_integrations = ints.collect();
-            first
+            Frames::Unchecked(first)
         }
     };
     let truth_section = meta.truth.clone();
     let map_files = meta.pixel_maps.clone();
     let meta_for_others = meta.clone();
-    let stack = match npy_checked {
-        Some(bad) => CaptureStack::values_prechecked(data.into(), meta).and_then(|s| match bad {
-            Some(idx) => {
-                let check = ValueCheck::new(s.meta());
-                Err(check.error(s.meta(), idx.into(), s.data()[idx]))
-            }
-            None => Ok(s),
-        }),
-        None => CaptureStack::new(data, meta),
+    let bad_value = |s: CaptureStack<'static>, bad: Option<[usize; 3]>| match bad {
+        Some(idx) => {
+            let check = ValueCheck::new(s.meta());
+            Err(check.error(s.meta(), idx.into(), s.data()[idx]))
+        }
+        None => Ok(s),
+    };
+    let mut frame_stats = None;
+    let stack = match frames {
+        Frames::Read(data, bad) => {
+            CaptureStack::values_prechecked(data.into(), meta).and_then(|s| bad_value(s, bad))
+        }
+        Frames::Mapped(map, dim, bad, stats) => {
+            frame_stats = stats;
+            CaptureStack::mapped_prechecked(map, dim, meta).and_then(|s| bad_value(s, bad))
+        }
+        Frames::Unchecked(data) => CaptureStack::new(data, meta),
     }
     .map_err(|e| match e {
         Error::InvalidStack(msg) => Error::InvalidStack(format!("{}: {msg}", data_path.display())),
@@ -343,7 +418,7 @@ fn read_stack_as(path: &Path, meta: Option<&Path>, uncalibrated: bool) -> Result
         raw: None,
     };
     let Some(t) = truth_section else {
-        return Ok(loaded);
+        return Ok((loaded, frame_stats));
     };
     let tp = base.join(&t.image);
     if tp.exists() {
@@ -366,7 +441,10 @@ fn read_stack_as(path: &Path, meta: Option<&Path>, uncalibrated: bool) -> Result
         let mp = base.join(file);
         if !mp.exists() {
             loaded.missing_motion_field = Some(mp);
-            return Ok(loaded);
+            return Ok((loaded, frame_stats));
+        }
+        if !opts.motion_field {
+            return Ok((loaded, frame_stats));
         }
         let field = read_npy_f32_dim::<Ix4>(&mp, "(N, rows, cols, 2)")?;
         if field.dim() != (n, rows, cols, 2) {
@@ -380,7 +458,7 @@ fn read_stack_as(path: &Path, meta: Option<&Path>, uncalibrated: bool) -> Result
         }
         loaded.motion_field = Some(field);
     }
-    Ok(loaded)
+    Ok((loaded, frame_stats))
 }
 
 /// The maps a sidecar's `pixel_maps` names (relative to `base`), each f32
@@ -541,16 +619,188 @@ pub fn parse_sidecar_partial(path: &Path, text: &str) -> Result<(StackMeta, Vec<
     Ok((meta, missing))
 }
 
-/// The frames of a `.npy` stack, each value checked for `meta` as it is
-/// read ([`ValueCheck`]): the array and the (frame, row, col) of the first
-/// bad value, if any.
-fn read_npy_frames(path: &Path, meta: &StackMeta) -> Result<(Array3<f32>, Option<[usize; 3]>)> {
+/// A stack's frames as read. A `.npy` is checked as it is read: the
+/// (frame, row, col) of its first bad value, if any, is reported after the
+/// sidecar and the shape are checked (as [`CaptureStack::new`] does).
+enum Frames {
+    /// Read into memory.
+    Read(Array3<f32>, Option<[usize; 3]>),
+    /// Mapped, C order, of this (frames, rows, cols), with the frames'
+    /// statistics where they were asked for.
+    Mapped(
+        MappedF32,
+        (usize, usize, usize),
+        Option<[usize; 3]>,
+        Option<Vec<FrameStats>>,
+    ),
+    /// Read, values not checked yet.
+    Unchecked(Array3<f32>),
+}
+
+/// The frames of a `.npy` stack, mapped where `map` and the file allow it
+/// ([`map_npy`]), each value checked for `meta` as it is read
+/// ([`ValueCheck`]); a mapped stack's frame statistics with `stats`.
+fn read_npy_frames(path: &Path, meta: &StackMeta, map: bool, stats: bool) -> Result<Frames> {
+    const SHAPE: &str = "(N+1, rows, cols)";
     let check = ValueCheck::new(meta);
     let first_bad = move |values: &[f32]| check.first_bad(values);
-    let (data, bad) =
-        read_npy_checked::<ndarray::Ix3>(path, "(N+1, rows, cols)", Some(&first_bad))?;
-    let dim = data.dim();
-    Ok((data, bad.map(|flat| unflatten(flat, dim).into())))
+    let mapped = match map {
+        true => map_npy::<ndarray::Ix3>(path, SHAPE)?,
+        false => None,
+    };
+    let at = |flat: Option<usize>, dim| flat.map(|f| unflatten(f, dim).into());
+    Ok(match mapped {
+        Some((map, shape)) => {
+            let dim = (shape[0], shape[1], shape[2]);
+            let (bad, stats) = check_mapped(map.as_slice(), dim, &check, stats);
+            Frames::Mapped(map, dim, at(bad, dim), stats)
+        }
+        None => {
+            let (data, bad) = read_npy_checked::<ndarray::Ix3>(path, SHAPE, Some(&first_bad))?;
+            let dim = data.dim();
+            Frames::Read(data, at(bad, dim))
+        }
+    })
+}
+
+/// Values per parallel task of [`check_mapped`]'s check.
+const CHECK_TASK: usize = 1 << 16;
+
+/// The (C-order, flat) index of the first value of a mapped stack of `dim`
+/// that `check` refuses, checked in parallel; with `stats`, each frame's
+/// [`FrameStats`] too, computed on each row in the same visit (while it is
+/// in cache; the same numbers as [`frame_stats`]).
+fn check_mapped(
+    values: &[f32],
+    dim: (usize, usize, usize),
+    check: &ValueCheck,
+    stats: bool,
+) -> (Option<usize>, Option<Vec<FrameStats>>) {
+    let (frames, rows, cols) = dim;
+    if !stats {
+        let bad = values
+            .par_chunks(CHECK_TASK)
+            .enumerate()
+            .find_map_first(|(t, c)| check.first_bad(c).map(|i| t * CHECK_TASK + i));
+        return (bad, None);
+    }
+    let per_row: Vec<(FrameStats, Option<usize>)> = values
+        .par_chunks(cols)
+        .with_min_len(16)
+        .map(|row| (row_stats(row), check.first_bad(row)))
+        .collect();
+    let bad = per_row
+        .iter()
+        .enumerate()
+        .find_map(|(r, (_, b))| b.map(|i| r * cols + i));
+    let stats = (0..frames)
+        .map(|k| FrameStats::fold(per_row[k * rows..(k + 1) * rows].iter().map(|(s, _)| *s)))
+        .collect();
+    (bad, Some(stats))
+}
+
+/// The extremes and sums of a frame's values, in the stored units
+/// ([`read_stack_with_stats`]; `multicapture info` prints them).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FrameStats {
+    /// The smallest value.
+    pub min: f64,
+    /// The largest value.
+    pub max: f64,
+    /// The sum of the values.
+    pub sum: f64,
+    /// The sum of their squares.
+    pub sum2: f64,
+    /// How many values.
+    pub count: usize,
+}
+
+impl FrameStats {
+    /// The statistics of no value.
+    const EMPTY: FrameStats = FrameStats {
+        min: f64::INFINITY,
+        max: f64::NEG_INFINITY,
+        sum: 0.0,
+        sum2: 0.0,
+        count: 0,
+    };
+
+    /// Parts' statistics combined, in their order.
+    fn fold(parts: impl Iterator<Item = FrameStats>) -> FrameStats {
+        parts.fold(FrameStats::EMPTY, |a, r| FrameStats {
+            min: a.min.min(r.min),
+            max: a.max.max(r.max),
+            sum: a.sum + r.sum,
+            sum2: a.sum2 + r.sum2,
+            count: a.count + r.count,
+        })
+    }
+
+    /// The mean.
+    pub fn mean(&self) -> f64 {
+        self.sum / self.count as f64
+    }
+
+    /// The sample standard deviation (0 for one value).
+    pub fn std(&self) -> f64 {
+        let n = self.count as f64;
+        if n > 1.0 {
+            let mean = self.mean();
+            ((self.sum2 - n * mean * mean) / (n - 1.0)).max(0.0).sqrt()
+        } else {
+            0.0
+        }
+    }
+}
+
+/// Lanes of [`row_stats`]'s sums (independent accumulators the compiler
+/// vectorises).
+const LANES: usize = 8;
+
+/// [`FrameStats`] of one row's (finite) values, summed in f64 over
+/// [`LANES`] lanes.
+fn row_stats(values: &[f32]) -> FrameStats {
+    let (mut lo, mut hi) = ([f32::INFINITY; LANES], [f32::NEG_INFINITY; LANES]);
+    let (mut s, mut s2) = ([0.0f64; LANES], [0.0f64; LANES]);
+    let mut blocks = values.chunks_exact(LANES);
+    for block in &mut blocks {
+        let b: [f32; LANES] = block.try_into().expect("chunks_exact gives LANES");
+        // whole-array updates: the compiler keeps each in vector registers
+        // (a loop over the lanes it shuffled, 1.6x slower)
+        lo = std::array::from_fn(|l| lo[l].min(b[l]));
+        hi = std::array::from_fn(|l| hi[l].max(b[l]));
+        let x: [f64; LANES] = std::array::from_fn(|l| f64::from(b[l]));
+        s = std::array::from_fn(|l| s[l] + x[l]);
+        s2 = std::array::from_fn(|l| s2[l] + x[l] * x[l]);
+    }
+    for &v in blocks.remainder() {
+        lo[0] = lo[0].min(v);
+        hi[0] = hi[0].max(v);
+        let x = f64::from(v);
+        s[0] += x;
+        s2[0] += x * x;
+    }
+    FrameStats {
+        min: f64::from(lo.into_iter().fold(f32::INFINITY, f32::min)),
+        max: f64::from(hi.into_iter().fold(f32::NEG_INFINITY, f32::max)),
+        sum: s.iter().sum(),
+        sum2: s2.iter().sum(),
+        count: values.len(),
+    }
+}
+
+/// [`FrameStats`] of a frame: rows in parallel ([`row_stats`]), combined in
+/// row order (the same numbers whatever the threads).
+pub fn frame_stats(frame: ArrayView2<f32>) -> FrameStats {
+    let rows: Vec<FrameStats> = frame
+        .axis_iter(Axis(0))
+        .into_par_iter()
+        .map(|row| match row.as_slice() {
+            Some(v) => row_stats(v),
+            None => row_stats(&row.to_vec()),
+        })
+        .collect();
+    FrameStats::fold(rows.into_iter())
 }
 
 fn stage_npy<S, D>(path: &Path, array: &ndarray::ArrayBase<S, D>) -> Result<StagedFile>
@@ -1027,6 +1277,14 @@ mod tests {
                 file: "dense.motion.npy".into()
             }
         );
+        // Read without it on request: nothing of it, and not missing.
+        let opts = ReadOptions {
+            motion_field: false,
+            ..ReadOptions::default()
+        };
+        let l = read_stack_with(&p2, None, opts).unwrap();
+        assert!(l.motion_field.is_none() && l.missing_motion_field.is_none());
+        assert_eq!(l.truth.as_ref(), Some(&truth));
         // A field of the wrong shape on disk is refused.
         write_npy(
             dir.path().join("dense.motion.npy"),
@@ -1406,6 +1664,79 @@ mod tests {
         let e = read_stack(&d.join("x.raw"), None).unwrap_err();
         assert!(matches!(e, Error::Unknown { .. }), "{e}");
         has(&e, &[".raw", "NAME.npy"]);
+    }
+
+    /// A `.npy` of native f32 is memory-mapped, and the mapped stack is the
+    /// stack read into memory: the same values, the same reconstructions to
+    /// the bit, the same error for a bad value; clones share the mapping and
+    /// outlive the stack they came from. Other files are read.
+    #[test]
+    fn mapped_stacks_are_the_stacks_read_into_memory() {
+        use crate::pipeline::{EstimatorKind, MotionMethod, ReconstructOptions, reconstruct};
+        use crate::progress::NoProgress;
+        use crate::simulate::{Chart, SceneSpec, SimConfig, simulate};
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("s.npy");
+        let cfg = SimConfig::paper_setup(SceneSpec::Chart(Chart::DeadLeaves), 40, 48, 5);
+        let sim = simulate(&cfg, &NoProgress).unwrap();
+        write_stack(&p, &sim.stack, None).unwrap();
+        let read = ReadOptions {
+            map: false,
+            ..ReadOptions::default()
+        };
+        let mapped = read_stack(&p, None).unwrap().stack;
+        let copied = read_stack_with(&p, None, read).unwrap().stack;
+        assert!(mapped.is_mapped() && !copied.is_mapped() && !mapped.is_borrowed());
+        assert_eq!(mapped.data(), copied.data());
+        assert_eq!(mapped.data(), sim.stack.data());
+        let bits = |a: &ndarray::Array2<f32>| a.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        for (motion, estimator) in [
+            (MotionMethod::Auto, EstimatorKind::Blue),
+            (MotionMethod::None, EstimatorKind::Blue),
+            (MotionMethod::None, EstimatorKind::First),
+            (MotionMethod::Paper, EstimatorKind::Paper),
+        ] {
+            let opts = ReconstructOptions { motion, estimator };
+            let a = reconstruct(&mapped, None, &opts, &NoProgress).unwrap();
+            let b = reconstruct(&copied, None, &opts, &NoProgress).unwrap();
+            let (a, b) = (&a.reconstruction, &b.reconstruction);
+            assert_eq!(
+                bits(&a.image_dv),
+                bits(&b.image_dv),
+                "{motion:?} {estimator:?}"
+            );
+            assert_eq!(a.variance_dv2, b.variance_dv2, "{motion:?} {estimator:?}");
+        }
+        let clone = mapped.clone();
+        drop(mapped);
+        assert!(clone.is_mapped());
+        assert_eq!(clone.data(), copied.data());
+        assert_eq!(clone.into_parts().0.view(), copied.data().view());
+
+        // a bad value: the same error either way
+        let mut bad = sim.stack.data().to_owned();
+        bad[[3, 7, 11]] = f32::NAN;
+        write_npy(&p, &bad).unwrap();
+        let e_map = read_stack(&p, None).unwrap_err().to_string();
+        let e_read = read_stack_with(&p, None, read).unwrap_err().to_string();
+        assert_eq!(e_map, e_read);
+        assert!(e_map.contains("(3, 7, 11)"), "{e_map}");
+        // u16, f64 and Fortran order are read into memory
+        write_npy(&p, &sim.stack.data().mapv(|v| v as u16)).unwrap();
+        assert!(!read_stack(&p, None).unwrap().stack.is_mapped());
+        write_npy(&p, &sim.stack.data().mapv(f64::from)).unwrap();
+        assert!(!read_stack(&p, None).unwrap().stack.is_mapped());
+        let f = {
+            use ndarray::ShapeBuilder;
+            let d = sim.stack.data();
+            let mut f = Array3::<f32>::zeros(d.dim().f());
+            f.assign(d);
+            f
+        };
+        write_npy(&p, &f).unwrap();
+        let l = read_stack(&p, None).unwrap().stack;
+        assert!(!l.is_mapped());
+        assert_eq!(l.data(), copied.data());
     }
 
     /// The paper's own charge stack (reference run, f64 DV) reads as a stack
