@@ -135,9 +135,10 @@ pub fn run(args: Args) -> Result<()> {
     let started = Instant::now();
     let stack = match &args.stack {
         Some(path) => {
-            // the runs get no truth motion: the dense field is not read
+            // the runs get no truth: the dense field and the image are not read
             let opts = multicapture::io::stack_file::ReadOptions {
                 motion_field: false,
+                truth_image: false,
                 ..Default::default()
             };
             let loaded = super::read_stack_with(path, None, opts)?;

@@ -31,11 +31,13 @@ pub fn run(args: Args) -> Result<()> {
     print_stack(&mut out, &loaded, &stats)
 }
 
-/// `info` does not show the dense motion truth (twice the stack's size):
-/// it is not read.
+/// `info` shows neither the dense motion truth (twice the stack's size) nor
+/// the truth image (its shape only, checked against the frames on reading):
+/// they are not read.
 fn without_motion() -> ReadOptions {
     ReadOptions {
         motion_field: false,
+        truth_image: false,
         ..ReadOptions::default()
     }
 }
@@ -143,11 +145,11 @@ fn print_stack(
             "colour filter array: {cfa} (a Bayer mosaic: reconstruct gives linear RGB)"
         )?;
     }
-    if let Some(t) = &loaded.truth {
-        let (tr, tc) = t.dim();
-        writeln!(out, "truth image: {tr}x{tc}")?;
-    } else if let Some(p) = &loaded.missing_truth_image {
+    if let Some(p) = &loaded.missing_truth_image {
         writeln!(out, "truth image: {} (missing)", p.display())?;
+    } else if stack.meta().truth.is_some() {
+        // read without its values; its shape is the frames' (checked)
+        writeln!(out, "truth image: {rows}x{cols}")?;
     }
     let spread = |a: ndarray::ArrayView2<f32>| {
         let n = a.len() as f64;

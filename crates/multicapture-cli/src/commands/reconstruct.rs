@@ -274,10 +274,12 @@ pub fn run_one(
 
     let load_started = std::time::Instant::now();
     let mut loaded = if job.burst.is_empty() {
-        // only the oracle motion uses the dense truth field (twice the stack)
+        // only the oracle motion uses the dense truth field (twice the stack);
+        // nothing here uses the truth image
         let read = ReadOptions {
             uncalibrated: calibrate,
             motion_field: opts.motion == MotionMethod::Oracle,
+            truth_image: false,
             ..ReadOptions::default()
         };
         super::read_stack_with(&job.stack, meta, read)?

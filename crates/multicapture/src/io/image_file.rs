@@ -428,6 +428,16 @@ pub(crate) fn read_npy_checked<D: Dimension>(
     Ok((a, bad))
 }
 
+/// The shape of a `.npy` file of `D`'s dimensions, from its header (checked
+/// as [`read_npy_f32_dim`] checks it); the values are not read.
+pub(crate) fn npy_shape<D: Dimension>(path: &Path, what: &str) -> Result<Vec<usize>> {
+    let npy = open_npy(path)?;
+    if D::NDIM.is_some_and(|n| n != npy.shape.len()) {
+        return Err(wrong_dimensions::<D>(path, &npy.shape, what));
+    }
+    Ok(npy.shape)
+}
+
 /// A `.npy` file whose values can be used where they lie, mapped
 /// read-only ([`super::mapped`]) instead of read: f32 in the machine's byte
 /// order, C order, aligned. Returns the mapping and the shape, or `None`

@@ -37,7 +37,7 @@ use rayon::prelude::*;
 
 use super::atomic::{StagedFile, stage};
 use super::image_file::{
-    extension, map_npy, png_dimensions, read_npy_checked, read_npy_f32_dim, read_png,
+    extension, map_npy, npy_shape, png_dimensions, read_npy_checked, read_npy_f32_dim, read_png,
     read_tiff_pages, read_tiff_stack, tiff_decoder,
 };
 use super::mapped::MappedF32;
@@ -201,6 +201,11 @@ pub struct ReadOptions {
     /// `None` ([`LoadedStack::missing_motion_field`] still says whether the
     /// file exists).
     pub motion_field: bool,
+    /// Read the truth image the sidecar names into [`LoadedStack::truth`]
+    /// (default true). When false, `truth` is `None` and only the image's
+    /// header is read (its shape is still checked against the frames; a
+    /// missing file is still [`LoadedStack::missing_truth_image`]).
+    pub truth_image: bool,
     /// Memory-map a `.npy` stack of f32 in the machine's byte order (C
     /// order) instead of reading it into memory of its own (default true):
     /// the frames are then the file's pages in the page cache, with no
@@ -214,6 +219,7 @@ impl Default for ReadOptions {
         ReadOptions {
             uncalibrated: false,
             motion_field: true,
+            truth_image: true,
             map: true,
         }
     }
@@ -422,18 +428,25 @@ fn read_stack_stats(
     };
     let tp = base.join(&t.image);
     if tp.exists() {
-        let img = read_npy_f32_dim::<Ix2>(&tp, "(rows, cols)")?;
-        if img.dim() != (rows, cols) {
+        const SHAPE: &str = "(rows, cols)";
+        let (img, dim) = if opts.truth_image {
+            let img = read_npy_f32_dim::<Ix2>(&tp, SHAPE)?;
+            let dim = img.dim();
+            (Some(img), dim)
+        } else {
+            let shape = npy_shape::<Ix2>(&tp, SHAPE)?;
+            (None, (shape[0], shape[1]))
+        };
+        if dim != (rows, cols) {
             return Err(Error::format(
                 &tp,
                 format!(
                     "truth image is {}x{} but the frames are {rows}x{cols}; they must be the same size",
-                    img.nrows(),
-                    img.ncols()
+                    dim.0, dim.1
                 ),
             ));
         }
-        loaded.truth = Some(img);
+        loaded.truth = img;
     } else {
         loaded.missing_truth_image = Some(tp);
     }
@@ -1285,6 +1298,21 @@ mod tests {
         let l = read_stack_with(&p2, None, opts).unwrap();
         assert!(l.motion_field.is_none() && l.missing_motion_field.is_none());
         assert_eq!(l.truth.as_ref(), Some(&truth));
+        // and without the truth image: only its shape is checked
+        let opts = ReadOptions {
+            truth_image: false,
+            ..opts
+        };
+        let l = read_stack_with(&p2, None, opts).unwrap();
+        assert!(l.truth.is_none() && l.missing_truth_image.is_none());
+        write_npy(
+            dir.path().join("dense.truth.npy"),
+            &Array2::<f32>::zeros((3, 5)),
+        )
+        .unwrap();
+        let e = read_stack_with(&p2, None, opts).unwrap_err();
+        assert!(e.to_string().contains("truth image is 3x5"), "{e}");
+        write_npy(dir.path().join("dense.truth.npy"), &truth).unwrap();
         // A field of the wrong shape on disk is refused.
         write_npy(
             dir.path().join("dense.motion.npy"),
