@@ -180,8 +180,8 @@ pub struct Args {
     /// A colour sensor: the Bayer pattern over the pixels (RGGB, BGGR,
     /// GRBG, GBRG). The scene is then taken in colour (PNG/JPEG/TIFF RGB, gray
     /// replicated, or chart:colour-checker, the built-in ColorChecker on a
-    /// dead-leaves texture); each pixel sees its channel with that
-    /// channel's --qe-rgb. Writes the mosaic stack with "cfa" in its
+    /// dead-leaves texture), as are --scene-frames (RGB frames); each pixel
+    /// sees its channel with that channel's --qe-rgb. Writes the mosaic stack with "cfa" in its
     /// sidecar, the RGB truth NAME.truth_rgb.npy (rows, cols, 3) and its
     /// luma as NAME.truth.npy.
     #[arg(long, value_name = "PATTERN")]
@@ -341,7 +341,8 @@ pub fn run(args: Args) -> Result<()> {
     Ok(())
 }
 
-/// `simulate --cfa`: the scene in colour through a Bayer mosaic.
+/// `simulate --cfa`: the scene (or `--scene-frames`, a scene that changes)
+/// in colour through a Bayer mosaic.
 fn simulate_colour(
     args: &Args,
     cfg: &SimConfig,
@@ -350,8 +351,34 @@ fn simulate_colour(
 ) -> Result<multicapture::simulate::Simulation> {
     use multicapture::colour;
     let cfa: colour::Cfa = pattern.parse()?;
+    let qe: [f64; 3] = args
+        .qe_rgb
+        .as_slice()
+        .try_into()
+        .context("--qe-rgb: give three values R,G,B")?;
     let Some(spec) = &args.scene else {
-        bail!("--cfa takes a --scene (an RGB image or chart:colour-checker), not --scene-frames");
+        // a colour scene that changes over time
+        let Some(dir) = &args.scene_frames else {
+            bail!("--cfa needs --scene or --scene-frames");
+        };
+        if cfg.motion != MotionSpec::None {
+            bail!(
+                "--motion {}: scene frames already hold the scene's changes over time, so they take no motion; valid: --motion none with --scene-frames",
+                args.motion
+            );
+        }
+        let frames = multicapture::simulate::scene::load_scene_frames_rgb(dir)?;
+        let (h, w) = frames[0][0].dim();
+        let window = cfg.window.unwrap_or(Window::whole(h, w));
+        return Ok(multicapture::simulate::simulate_colour_frames(
+            &frames,
+            window,
+            cfg.border,
+            &cfg.sensor,
+            cfa,
+            qe,
+            progress,
+        )?);
     };
     let channels = colour::chart::load_scene_rgb(spec)?;
     let (h, w) = channels[0].dim();
@@ -361,11 +388,6 @@ fn simulate_colour(
         cfg.sensor.captures,
         cfg.sensor.substeps,
     )?;
-    let qe: [f64; 3] = args
-        .qe_rgb
-        .as_slice()
-        .try_into()
-        .context("--qe-rgb: give three values R,G,B")?;
     Ok(multicapture::simulate::simulate_colour_motion(
         &channels,
         window,

@@ -194,3 +194,61 @@ fn rgb_tiff_scenes_simulate_in_colour() {
         &["bad.tif", "TIFF"],
     );
 }
+
+/// `simulate --scene-frames DIR --cfa`: RGB frames, one per capture, make a
+/// colour stack whose RGB truth is frame 1 and which reconstructs to RGB;
+/// frames take no motion.
+#[test]
+fn colour_scene_frames_simulate_and_reconstruct() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    std::fs::create_dir(dir.join("frames")).unwrap();
+    let (w, h) = (20u32, 14u32);
+    let frame = |k: u32| -> Vec<u8> {
+        (0..w * h * 3)
+            .map(|v| ((v * 13 + k * 9) % 180 + 30) as u8)
+            .collect()
+    };
+    for k in 0..4u32 {
+        let f = std::fs::File::create(dir.join(format!("frames/f{}.tif", k + 1))).unwrap();
+        let mut enc = tiff::encoder::TiffEncoder::new(f).unwrap();
+        enc.write_image::<tiff::encoder::colortype::RGB8>(w, h, &frame(k))
+            .unwrap();
+    }
+    let frame1 = frame(0);
+    let sim = [
+        "simulate",
+        "--scene-frames",
+        "frames",
+        "--cfa",
+        "RGGB",
+        "--captures",
+        "4",
+        "--out",
+        "c.npy",
+        "--quiet",
+    ];
+    ok(dir, &sim);
+    let truth = crate::util::read_npy(&dir.join("c.truth_rgb.npy"));
+    assert_eq!(truth.shape(), &[h as usize, w as usize, 3]);
+    for ((r, c, ch), v) in truth.indexed_iter().map(|(i, v)| ((i[0], i[1], i[2]), v)) {
+        assert_eq!(*v, f32::from(frame1[(r * w as usize + c) * 3 + ch]));
+    }
+    ok(
+        dir,
+        &[
+            "reconstruct",
+            "c.npy",
+            "--motion",
+            "none",
+            "--out",
+            "c.rec.npy",
+            "--quiet",
+        ],
+    );
+    let rgb = crate::util::read_npy(&dir.join("c.rec.npy"));
+    assert_eq!(rgb.shape(), &[h as usize, w as usize, 3]);
+    let mut moving = sim.to_vec();
+    moving.extend(["--motion", "linear:1,1"]);
+    fails(dir, &moving, &["--motion", "scene frames", "no motion"]);
+}

@@ -26,6 +26,8 @@
 //! captures (lighting, deformation, objects appearing). Exactly `N` frames of
 //! one size are required, and the motion must be `none` (we do not compose a
 //! motion with a changing scene: the frames can hold any motion already).
+//! [`simulate_colour_frames`] is the same for RGB frames through a Bayer
+//! mosaic (the CLI's `--scene-frames DIR --cfa PATTERN`).
 //! Window and border apply to each frame alike. The truth image is the first
 //! frame (what the estimators reconstruct, the scene "at capture 1"). There
 //! is no truth motion: a changing scene is not described by where its points
@@ -250,41 +252,15 @@ pub fn simulate_colour_motion(
     progress: &dyn Progress,
 ) -> Result<Simulation> {
     sensor.validate()?;
-    if let Some(q) = qe_rgb
-        .iter()
-        .find(|q| !(q.is_finite() && **q > 0.0 && **q <= 1.0))
-    {
-        return Err(Error::param(
-            "qe-rgb",
-            format!("{q}; valid: three quantum efficiencies in (0, 1]"),
-        ));
-    }
-    for (ch, name) in channels
-        .iter()
-        .zip(["red channel", "green channel", "blue channel"])
-    {
-        check_scene(ch, name)?;
-    }
-    let (h, w) = channels[0].dim();
-    if channels.iter().any(|c| c.dim() != (h, w)) {
-        return Err(Error::param("scene", "the three channels differ in size"));
-    }
+    check_qe_rgb(qe_rgb)?;
+    let (h, w) = check_rgb_scene(channels, "")?;
     window.check_inside(h, w)?;
     check_motion(motion, window, sensor)?;
-    let masked: Vec<Array2<f64>> = channels
-        .iter()
-        .map(|c| match border {
-            Some(b) => apply_border(c, window, b),
-            None => Ok(c.clone()),
-        })
-        .collect::<Result<_>>()?;
-    let l = scene::LUMA;
-    let luma = Array2::from_shape_fn((h, w), |p| {
-        l[0] * masked[0][p] + l[1] * masked[1][p] + l[2] * masked[2][p]
-    });
+    let masked = mask_rgb(channels, window, border)?;
+    let luma = luma_of(&masked);
     let colour = sensor::ColourScene {
         cfa,
-        channels: [&masked[0], &masked[1], &masked[2]],
+        frames: vec![[&masked[0], &masked[1], &masked[2]]],
         relative_qe: qe_rgb.map(|q| q / sensor.qe),
     };
     expose(
@@ -297,6 +273,138 @@ pub fn simulate_colour_motion(
         Some(&colour),
         progress,
     )
+}
+
+/// A colour scene that changes over time ([`simulate_frames`] in colour,
+/// through a Bayer mosaic as [`simulate_colour_motion`]): `frames`, exactly
+/// one per capture, each R, G, B in levels of one size, frame `k` seen
+/// during capture `k + 1`, no motion. The truth is frame 1 (RGB and luma).
+pub fn simulate_colour_frames(
+    frames: &[[Array2<f64>; 3]],
+    window: Window,
+    border: Option<usize>,
+    sensor: &SensorConfig,
+    cfa: crate::colour::Cfa,
+    qe_rgb: [f64; 3],
+    progress: &dyn Progress,
+) -> Result<Simulation> {
+    sensor.validate()?;
+    check_qe_rgb(qe_rgb)?;
+    let dims = frames
+        .iter()
+        .enumerate()
+        .map(|(k, f)| check_rgb_scene(f, &format!("frame {} ", k + 1)))
+        .collect::<Result<Vec<_>>>()?;
+    check_frame_count_and_sizes(&dims, sensor)?;
+    window.check_inside(dims[0].0, dims[0].1)?;
+    let masked: Vec<[Array2<f64>; 3]> = frames
+        .iter()
+        .map(|f| mask_rgb(f, window, border))
+        .collect::<Result<_>>()?;
+    let luma: Vec<Array2<f64>> = masked.iter().map(|m| luma_of(m)).collect();
+    let colour = sensor::ColourScene {
+        cfa,
+        frames: masked.iter().map(|m| [&m[0], &m[1], &m[2]]).collect(),
+        relative_qe: qe_rgb.map(|q| q / sensor.qe),
+    };
+    let motion = SampledMotion::Global(vec![[0.0, 0.0]; sensor.captures * sensor.substeps]);
+    expose(
+        &luma[0],
+        &luma,
+        window,
+        border,
+        &motion,
+        sensor,
+        Some(&colour),
+        progress,
+    )
+}
+
+/// Refuses quantum efficiencies outside `(0, 1]`.
+fn check_qe_rgb(qe_rgb: [f64; 3]) -> Result<()> {
+    match qe_rgb
+        .iter()
+        .find(|q| !(q.is_finite() && **q > 0.0 && **q <= 1.0))
+    {
+        Some(q) => Err(Error::param(
+            "qe-rgb",
+            format!("{q}; valid: three quantum efficiencies in (0, 1]"),
+        )),
+        None => Ok(()),
+    }
+}
+
+/// Checks the three channels of a colour scene (`what` prefixes the
+/// messages) and returns their size.
+fn check_rgb_scene(channels: &[Array2<f64>; 3], what: &str) -> Result<(usize, usize)> {
+    for (ch, name) in channels
+        .iter()
+        .zip(["red channel", "green channel", "blue channel"])
+    {
+        check_scene(ch, &format!("{what}{name}"))?;
+    }
+    let (h, w) = channels[0].dim();
+    if channels.iter().any(|c| c.dim() != (h, w)) {
+        return Err(Error::param(
+            "scene",
+            format!("{what}the three channels differ in size"),
+        ));
+    }
+    Ok((h, w))
+}
+
+/// The channels through the window's border mask.
+fn mask_rgb(
+    channels: &[Array2<f64>; 3],
+    window: Window,
+    border: Option<usize>,
+) -> Result<[Array2<f64>; 3]> {
+    let [r, g, b] = channels;
+    let one = |c: &Array2<f64>| match border {
+        Some(px) => apply_border(c, window, px),
+        None => Ok(c.clone()),
+    };
+    Ok([one(r)?, one(g)?, one(b)?])
+}
+
+/// The luma of R, G, B ([`scene::LUMA`]).
+fn luma_of(c: &[Array2<f64>; 3]) -> Array2<f64> {
+    let l = scene::LUMA;
+    Array2::from_shape_fn(c[0].dim(), |p| {
+        l[0] * c[0][p] + l[1] * c[1][p] + l[2] * c[2][p]
+    })
+}
+
+/// Refuses a frame count other than the captures, or frames of different
+/// sizes (`dims`, in order).
+fn check_frame_count_and_sizes(dims: &[(usize, usize)], sensor: &SensorConfig) -> Result<()> {
+    if dims.len() != sensor.captures {
+        return Err(Error::param(
+            "scene-frames",
+            format!(
+                "{} frames for {} captures; valid: exactly one frame per capture ({} frames, or --captures {})",
+                dims.len(),
+                sensor.captures,
+                sensor.captures,
+                dims.len().max(2)
+            ),
+        ));
+    }
+    let first = dims[0];
+    if let Some((k, d)) = dims.iter().enumerate().find(|(_, d)| **d != first) {
+        return Err(Error::param(
+            "scene-frames",
+            format!(
+                "frame {} is {}x{} but frame 1 is {}x{}; valid: every frame the same size",
+                k + 1,
+                d.0,
+                d.1,
+                first.0,
+                first.1
+            ),
+        ));
+    }
+    Ok(())
 }
 
 /// Simulates a scene that changes over time (see the module docs): `frames`
@@ -313,35 +421,12 @@ pub fn simulate_frames(
     progress: &dyn Progress,
 ) -> Result<Simulation> {
     sensor.validate()?;
-    if frames.len() != sensor.captures {
-        return Err(Error::param(
-            "scene-frames",
-            format!(
-                "{} frames for {} captures; valid: exactly one frame per capture ({} frames, or --captures {})",
-                frames.len(),
-                sensor.captures,
-                sensor.captures,
-                frames.len().max(2)
-            ),
-        ));
-    }
-    let first = frames[0].dim();
+    let dims: Vec<(usize, usize)> = frames.iter().map(|f| f.dim()).collect();
+    check_frame_count_and_sizes(&dims, sensor)?;
     for (k, f) in frames.iter().enumerate() {
-        if f.dim() != first {
-            return Err(Error::param(
-                "scene-frames",
-                format!(
-                    "frame {} is {}x{} but frame 1 is {}x{}; valid: every frame the same size",
-                    k + 1,
-                    f.nrows(),
-                    f.ncols(),
-                    first.0,
-                    first.1
-                ),
-            ));
-        }
         check_scene(f, &format!("frame {}", k + 1))?;
     }
+    let first = dims[0];
     window.check_inside(first.0, first.1)?;
     let masked: Vec<Array2<f64>> = match border {
         Some(b) => frames

@@ -141,6 +141,21 @@ pub fn load_scene(spec: &SceneSpec) -> Result<Array2<f64>> {
 /// levels like [`load_image`]. Errors when the folder holds no frame or the
 /// frames differ in size (naming the first that differs).
 pub fn load_scene_frames(dir: &Path) -> Result<Vec<Array2<f64>>> {
+    load_frames(dir, load_image, |f| f.dim())
+}
+
+/// [`load_scene_frames`] in colour: each frame's R, G, B levels
+/// ([`load_image_rgb`]).
+pub fn load_scene_frames_rgb(dir: &Path) -> Result<Vec<[Array2<f64>; 3]>> {
+    load_frames(dir, load_image_rgb, |f| f[0].dim())
+}
+
+/// The frames of `dir` through `load`, checked to be of one size (`dim`).
+fn load_frames<T>(
+    dir: &Path,
+    load: impl Fn(&Path) -> Result<T>,
+    dim: impl Fn(&T) -> (usize, usize),
+) -> Result<Vec<T>> {
     let files = crate::io::stack_file::frame_files(dir)?;
     if files.is_empty() {
         return Err(Error::format(
@@ -148,16 +163,17 @@ pub fn load_scene_frames(dir: &Path) -> Result<Vec<Array2<f64>>> {
             "no scene frames: the folder holds no .png, .tif or .tiff file (one image per capture)",
         ));
     }
-    let frames: Vec<Array2<f64>> = files.iter().map(|f| load_image(f)).collect::<Result<_>>()?;
-    let first = frames[0].dim();
+    let frames: Vec<T> = files.iter().map(|f| load(f)).collect::<Result<_>>()?;
+    let first = dim(&frames[0]);
     for (f, frame) in files.iter().zip(&frames) {
-        if frame.dim() != first {
+        let d = dim(frame);
+        if d != first {
             return Err(Error::format(
                 f,
                 format!(
                     "is {}x{} but the first frame ({}) is {}x{}; valid: every frame the same size",
-                    frame.nrows(),
-                    frame.ncols(),
+                    d.0,
+                    d.1,
                     files[0].display(),
                     first.0,
                     first.1

@@ -288,12 +288,26 @@ pub(crate) struct Exposure<'a> {
 }
 
 /// What a colour sensor sees ([`crate::colour`]): the scene per channel
-/// (R, G, B, in levels) and, per channel, the quantum efficiency relative to
-/// [`SensorConfig::qe`].
+/// (R, G, B, in levels), one set for a still scene or one per capture for a
+/// scene that changes (0-based capture `k` sees `frames[k]`), and, per
+/// channel, the quantum efficiency relative to [`SensorConfig::qe`].
 pub(crate) struct ColourScene<'a> {
     pub cfa: crate::colour::Cfa,
-    pub channels: [&'a ndarray::Array2<f64>; 3],
+    pub frames: Vec<[&'a ndarray::Array2<f64>; 3]>,
     pub relative_qe: [f64; 3],
+}
+
+impl ColourScene<'_> {
+    /// Channel `ch` during sub-step `s` (of `substeps` per capture).
+    #[inline]
+    fn channel(&self, ch: usize, s: usize, substeps: usize) -> &ndarray::Array2<f64> {
+        let k = if self.frames.len() == 1 {
+            0
+        } else {
+            s / substeps.max(1)
+        };
+        self.frames[k][ch]
+    }
 }
 
 /// The 1-D indicator of `[lo, hi)` on the integer grid, linearly interpolated
@@ -318,7 +332,7 @@ impl Exposure<'_> {
         match self.colour {
             Some(c) => {
                 let ch = c.cfa.channel(i, j);
-                (c.channels[ch].view(), c.relative_qe[ch])
+                (c.channel(ch, s, self.substeps).view(), c.relative_qe[ch])
             }
             None => (self.plain_scene_at(s).view(), 1.0),
         }
@@ -337,9 +351,12 @@ impl Exposure<'_> {
     /// The largest level any capture sees (of the scene or of every frame).
     fn max_level(&self) -> f64 {
         if let Some(c) = self.colour {
-            return (0..3)
-                .map(|ch| {
-                    c.channels[ch].iter().fold(0.0, |m: f64, &v| m.max(v)) * c.relative_qe[ch]
+            return c
+                .frames
+                .iter()
+                .flat_map(|f| {
+                    (0..3)
+                        .map(|ch| f[ch].iter().fold(0.0, |m: f64, &v| m.max(v)) * c.relative_qe[ch])
                 })
                 .fold(0.0, f64::max);
         }
@@ -362,7 +379,12 @@ impl Exposure<'_> {
     /// the colour truth. 0 for a monochrome exposure.
     pub(crate) fn channel_level_at(&self, ch: usize, s: usize, i: usize, j: usize) -> f64 {
         self.colour.map_or(0.0, |c| {
-            self.level_in(&c.channels[ch].view(), s, i as f64, j as f64)
+            self.level_in(
+                &c.channel(ch, s, self.substeps).view(),
+                s,
+                i as f64,
+                j as f64,
+            )
         })
     }
 

@@ -1148,3 +1148,81 @@ fn scene_frames_stack_round_trip_and_oracle_error() {
     assert!(levels.iter().all(|v| v.is_finite()));
     assert!(mean > 60.0 && mean < 90.0, "auto + blue mean level {mean}");
 }
+
+/// A colour scene that changes: noise-free, no ADC, each capture's charge
+/// difference at pixel (r, c) is its own frame's level of the channel the
+/// CFA puts there, times that channel's electrons per level; the RGB truth
+/// is frame 1; frame counts and channel sizes are checked.
+#[test]
+fn colour_scene_frames_each_capture_sees_its_frame_in_its_channel() {
+    use crate::colour::Cfa;
+    let n = 3;
+    let frames: Vec<[Array2<f64>; 3]> = (0..n)
+        .map(|k| {
+            std::array::from_fn(|ch| {
+                Array2::from_shape_fn((4, 6), |(r, c)| (20 * k + 7 * ch + r + c) as f64)
+            })
+        })
+        .collect();
+    let sensor = SensorConfig {
+        captures: n,
+        noise: false,
+        adc_bits: None,
+        ..SensorConfig::default()
+    };
+    let qe = [0.2, 0.25, 0.1];
+    let window = Window::whole(4, 6);
+    let sim = crate::simulate::simulate_colour_frames(
+        &frames,
+        window,
+        None,
+        &sensor,
+        Cfa::Gbrg,
+        qe,
+        &NoProgress,
+    )
+    .unwrap();
+    let q = sim.stack.data();
+    let per_level = sensor.electrons_per_level() / sensor.qe;
+    for k in 1..=n {
+        for r in 0..4 {
+            for c in 0..6 {
+                let ch = Cfa::Gbrg.channel(r, c);
+                let d = f64::from(q[[k, r, c]]) - f64::from(q[[k - 1, r, c]]);
+                let want = frames[k - 1][ch][[r, c]] * per_level * qe[ch];
+                assert!(
+                    (d - want).abs() < 1e-3 * want.max(1.0),
+                    "capture {k} ({r},{c}) ch {ch}: {d} vs {want}"
+                );
+            }
+        }
+    }
+    let rgb = sim.truth_rgb.as_ref().unwrap();
+    for ((r, c, ch), &v) in rgb.indexed_iter() {
+        assert_eq!(v, frames[0][ch][[r, c]] as f32);
+    }
+    assert_eq!(sim.stack.meta().cfa, Some(Cfa::Gbrg));
+    let truth = sim.stack.meta().truth.as_ref().unwrap();
+    assert!(matches!(truth.motion, MotionTruth::SceneFrames { .. }));
+    let run = |f: &[[Array2<f64>; 3]]| {
+        crate::simulate::simulate_colour_frames(
+            f,
+            window,
+            None,
+            &sensor,
+            Cfa::Gbrg,
+            qe,
+            &NoProgress,
+        )
+        .unwrap_err()
+        .to_string()
+    };
+    assert!(run(&frames[..2]).contains("2 frames for 3 captures"));
+    let mut odd = frames.clone();
+    odd[1][2] = Array2::zeros((4, 5));
+    assert!(
+        run(&odd).contains("frame 2 the three channels differ in size"),
+        "{}",
+        run(&odd)
+    );
+}
