@@ -301,7 +301,7 @@ pub fn simulate_colour_frames(
         .iter()
         .map(|f| mask_rgb(f, window, border))
         .collect::<Result<_>>()?;
-    let luma: Vec<Array2<f64>> = masked.iter().map(|m| luma_of(m)).collect();
+    let luma: Vec<Array2<f64>> = masked.iter().map(luma_of).collect();
     let colour = sensor::ColourScene {
         cfa,
         frames: masked.iter().map(|m| [&m[0], &m[1], &m[2]]).collect(),
