@@ -1295,7 +1295,6 @@ fn choose_whole_pixels(
             data,
             displacement,
             &global.per_capture,
-            &global.template,
             local_field.as_ref().map(|f| f.mask.as_slice()),
             opts.huber_k,
         );
@@ -1366,7 +1365,7 @@ fn whole_pixel_captures(
         .map(|pixels| {
             let mut out = Vec::new();
             for (k, best) in
-                second_pixel_captures(data, pixels, &position, PixelReference::OwnSettled, huber_k)
+                second_pixel_captures(data, pixels, &position, WholePixelPrior::Nearest, huber_k)
             {
                 // every point of the tile moves (one trajectory), those
                 // without a say included
@@ -1393,16 +1392,17 @@ fn whole_pixel_captures(
 /// smoothed over the group and some captures land nearer the wrong pixel
 /// (measured: lena's window at 60,60 moving 3,-2 in whole-pixel steps, groups
 /// of 3, auto + blue 3 dB below the oracle). Per capture, the same choice
-/// between the nearest and second-nearest pixel, judged against the global
-/// fit's template `template` on a lattice of [`GLOBAL_WHOLE_PIXEL_JUDGES`]
-/// pixels that follow the global model, moves all of them. Rotation and
+/// between the nearest and second-nearest pixel, judged by the points'
+/// own settled increments ([`second_pixel_captures`], with the margin
+/// that shrinks toward half a pixel) on a lattice of
+/// [`GLOBAL_WHOLE_PIXEL_JUDGES`] pixels that follow the global model, moves
+/// all of them. Rotation and
 /// affine models place the pixels at different fractions of a pixel and are
 /// left alone.
 fn whole_pixel_global_captures(
     data: &Prepared,
     displacement: &mut Array4<f32>,
     global: &[GlobalModel],
-    template: &Plane,
     local_mask: Option<&[bool]>,
     huber_k: f64,
 ) {
@@ -1431,7 +1431,7 @@ fn whole_pixel_global_captures(
         data,
         &judges,
         &position,
-        PixelReference::Template(template),
+        WholePixelPrior::ByDistanceToHalf,
         huber_k,
     );
     let mut choice_of = vec![None; data.n];
@@ -1461,10 +1461,15 @@ fn whole_pixel_global_captures(
         });
 }
 
-/// Pixels (about) that judge [`whole_pixel_global_captures`]'s choice per
-/// capture: a lattice over the image, as a tile's points judge a local
-/// trajectory's.
-const GLOBAL_WHOLE_PIXEL_JUDGES: usize = 4096;
+/// Pixels (at most, about) that judge [`whole_pixel_global_captures`]'s
+/// choice per capture: a lattice over the image. Near half a pixel the
+/// lower loss decides, so the judges must carry the texture's evidence
+/// well above the noise: it grows with their number (at 5 photons per level
+/// a pixel's increment tells its two candidates apart by about 0.035 in
+/// loss against a noise of 2 per pixel, so 4096 judges make the choice
+/// about one standard deviation, and a whole 192x192 window over three).
+/// Each judge costs four reads per capture.
+const GLOBAL_WHOLE_PIXEL_JUDGES: usize = 1 << 18;
 
 /// The second-nearest whole coordinate to `x`.
 fn second_whole(x: f64) -> f64 {
@@ -1505,32 +1510,47 @@ fn moved_to_second((pr, pc): (f64, f64), i: usize, best: usize, cols: usize) -> 
     Some(d)
 }
 
-/// What [`second_pixel_captures`] compares a point's increments with.
-#[derive(Clone, Copy)]
-enum PixelReference<'a> {
-    /// The point's own mean increment over the captures where its position
-    /// is settled (a local trajectory, fitted close to its steps).
-    OwnSettled,
-    /// A template in capture-1 coordinates (point `i`'s value at pixel
-    /// `i`): with a global path interpolated between group centres a
-    /// capture can be settled at the wrong pixel.
-    Template(&'a Plane),
+/// How [`second_pixel_captures`] weighs the second-nearest pixel against
+/// the nearest.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum WholePixelPrior {
+    /// A local tile's trajectory, fitted close to its steps: the nearest
+    /// pixel stands unless the second is better by [`WHOLE_PIXEL_SIGMA`]
+    /// and explains most of the nearest pixel's excess.
+    Nearest,
+    /// A global path interpolated between group centres (smooth, while the
+    /// motion may step by whole pixels): near half a pixel the path says
+    /// nothing about which pixel the capture sat at, so the margin that
+    /// protects the nearest pixel shrinks linearly from
+    /// [`WHOLE_PIXEL_SIGMA`] at [`SETTLED_PX`] to none at half a pixel,
+    /// where the lower loss decides.
+    ByDistanceToHalf,
 }
 
 /// The captures (index, choice) at which the points `pixels`, at
 /// `position(k, i)`, sit at the second-nearest whole pixel instead of the
 /// nearest on their unsettled axes (choice `row + 2 col`: 1 row, 2 column, 3
-/// both), by their own increments against `reference` (see
-/// [`whole_pixel_captures`]).
+/// both), by their own increments (see [`whole_pixel_captures`]).
+///
+/// A point's reference is its mean increment over the captures where its
+/// position is settled, at their nearest pixels. In a non-destructive
+/// ramp the increments of captures `k - 1` and `k + 1` share a read with
+/// capture `k`'s (`cov = -read_var / 2` each): where the point stays at one
+/// pixel, a reference that holds them would make that pixel's residual
+/// noisier than another pixel's and push the choice away from it (measured:
+/// at 5 photons per level the push outweighed the texture, and captures of a
+/// whole-pixel path moved to the wrong pixel), so they are left out of the
+/// reference that judges capture `k`.
 fn second_pixel_captures(
     data: &Prepared,
     pixels: &[usize],
     position: &impl Fn(usize, usize) -> (f64, f64),
-    reference: PixelReference<'_>,
+    prior: WholePixelPrior,
     huber_k: f64,
 ) -> Vec<(usize, usize)> {
     let (n, rows, cols) = (data.n, data.rows, data.cols);
     let read_var = data.group_read_var(1);
+    let shares_reads = data.mode == ReadMode::Nondestructive;
     // the increment of capture index `k` (0-based) at whole pixel `(r, c)`
     let increment = |k: usize, r: f64, c: f64| -> Option<f64> {
         // (NaN, off the sensor, fails this too)
@@ -1541,6 +1561,15 @@ fn second_pixel_captures(
         let x = f64::from(data.q[k + 1].at(r, c) - data.q[k].at(r, c));
         x.is_finite().then_some(x)
     };
+    // point `i`'s increment at capture index `k` where it is settled there
+    let settled_increment = |k: usize, i: usize| -> Option<f64> {
+        let (pr, pc) = position(k, i);
+        if settled(pr) && settled(pc) {
+            increment(k, pr.round(), pc.round())
+        } else {
+            None
+        }
+    };
     // the candidate coordinate of `x`: the second-nearest where `moves` and
     // `x` is not settled, else the nearest
     let candidate = |x: f64, moves: bool| {
@@ -1550,79 +1579,65 @@ fn second_pixel_captures(
             x.round()
         }
     };
-    // each point's reference value and the variance of its residual
-    let references: Vec<Option<(f64, f64)>> = pixels
+    // each point's sum and count of settled increments; a point whose
+    // settled samples are not one photocurrent is not on this trajectory (a
+    // pixel of another surface that chose the tile): it has no say
+    let sums: Vec<Option<(f64, usize)>> = pixels
         .iter()
-        .map(|&i| match reference {
-            PixelReference::Template(t) => {
-                let t = f64::from(t.data[i]);
-                t.is_finite().then(|| (t, t.max(0.0) + read_var))
-            }
-            PixelReference::OwnSettled => {
-                let (mut sum, mut sum2, mut count) = (0.0, 0.0, 0usize);
-                for k in 0..n {
-                    let (pr, pc) = position(k, i);
-                    if settled(pr)
-                        && settled(pc)
-                        && let Some(x) = increment(k, pr.round(), pc.round())
-                    {
-                        sum += x;
-                        sum2 += x * x;
-                        count += 1;
-                    }
+        .map(|&i| {
+            let (mut sum, mut sum2, mut count) = (0.0, 0.0, 0usize);
+            for k in 0..n {
+                if let Some(x) = settled_increment(k, i) {
+                    sum += x;
+                    sum2 += x * x;
+                    count += 1;
                 }
-                if count < 2 {
-                    return None;
-                }
-                // a point whose settled samples are not one photocurrent is
-                // not on this trajectory (a pixel of another surface that
-                // chose the tile): it has no say
-                let mean = sum / count as f64;
-                let chi2 = (sum2 - sum * mean).max(0.0) / (mean.max(0.0) + read_var);
-                fit_is_plausible(chi2, count - 1, WHOLE_PIXEL_SIGMA).then(|| {
-                    let var = (mean.max(0.0) + read_var) * (1.0 + 1.0 / count as f64);
-                    (mean, var)
-                })
             }
+            if count < 2 {
+                return None;
+            }
+            let mean = sum / count as f64;
+            let chi2 = (sum2 - sum * mean).max(0.0) / (mean.max(0.0) + read_var);
+            fit_is_plausible(chi2, count - 1, WHOLE_PIXEL_SIGMA).then_some((sum, count))
         })
         .collect();
-    // The loss per point the reference leaves at the right pixel: 1 for a
-    // point's own mean; a template resampled from group means leaves more
-    // (its blur: 1.6 per point on a sharp texture), measured at the nearest
-    // pixel of the captures settled on both axes.
-    let per_point = match reference {
-        PixelReference::OwnSettled => 1.0,
-        PixelReference::Template(_) => {
-            let (mut sum, mut count) = (0.0, 0usize);
-            for k in 1..n {
-                for (&i, r) in pixels.iter().zip(&references) {
-                    let (pr, pc) = position(k, i);
-                    if let Some((t, var)) = *r
-                        && settled(pr)
-                        && settled(pc)
-                        && let Some(x) = increment(k, pr.round(), pc.round())
-                    {
-                        sum += global::huber_loss_z2((x - t).powi(2) / var, huber_k);
-                        count += 1;
-                    }
+    // point `i`'s reference for capture index `k` and the variance of the
+    // residual against it
+    let reference = |k: usize, i: usize, (mut sum, mut count): (f64, usize)| {
+        if shares_reads {
+            for j in [k.checked_sub(1), Some(k + 1).filter(|&j| j < n)]
+                .into_iter()
+                .flatten()
+            {
+                if let Some(x) = settled_increment(j, i) {
+                    sum -= x;
+                    count -= 1;
                 }
             }
-            if count > 0 { sum / count as f64 } else { 1.0 }
         }
+        (count >= 2).then(|| {
+            let mean = sum / count as f64;
+            (
+                mean,
+                (mean.max(0.0) + read_var) * (1.0 + 1.0 / count as f64),
+            )
+        })
     };
     let mut out = Vec::new();
     for k in 1..n {
         // loss of (row moves, col moves) as index `row + 2 col`
         let mut loss = [0.0f64; 4];
         let mut judged = 0usize;
-        for (&i, r) in pixels.iter().zip(&references) {
-            let Some((t, var)) = *r else {
-                continue;
-            };
+        // the points' mean distance of each axis to its nearest pixel
+        let mut off_whole = [0.0f64; 2];
+        for (&i, s) in pixels.iter().zip(&sums) {
             let (pr, pc) = position(k, i);
             if settled(pr) && settled(pc) {
                 continue;
             }
+            let Some((t, var)) = s.and_then(|s| reference(k, i, s)) else {
+                continue;
+            };
             let mut terms = [0.0f64; 4];
             let mut all = true;
             for (j, term) in terms.iter_mut().enumerate() {
@@ -1637,17 +1652,36 @@ fn second_pixel_captures(
                 for (l, t) in loss.iter_mut().zip(terms) {
                     *l += t;
                 }
+                off_whole[0] += (pr - pr.round()).abs();
+                off_whole[1] += (pc - pc.round()).abs();
                 judged += 1;
             }
         }
         let best = (1..4).fold(0, |b, j| if loss[j] < loss[b] { j } else { b });
-        // the move must be significant and explain most of the nearest
-        // pixel's misfit above what the reference leaves
+        if best == 0 {
+            continue;
+        }
         let points = judged as f64;
-        let floor = per_point * points;
-        let decisive = loss[0] - loss[best] > WHOLE_PIXEL_SIGMA * (2.0 * points).sqrt()
-            && loss[best] - floor < 0.5 * (loss[0] - floor);
-        if best != 0 && decisive {
+        let full_margin = WHOLE_PIXEL_SIGMA * (2.0 * points).sqrt();
+        let decisive = match prior {
+            // the move must be significant and explain most of the nearest
+            // pixel's misfit above what the reference leaves (1 per point)
+            WholePixelPrior::Nearest => {
+                loss[0] - loss[best] > full_margin && loss[best] - points < 0.5 * (loss[0] - points)
+            }
+            WholePixelPrior::ByDistanceToHalf => {
+                // the moved axis nearest a whole pixel sets the margin
+                let factor = (0..2)
+                    .filter(|&a| best & (1 << a) != 0)
+                    .map(|a| {
+                        let off = off_whole[a] / points;
+                        ((0.5 - off) / (0.5 - SETTLED_PX)).clamp(0.0, 1.0)
+                    })
+                    .fold(0.0, f64::max);
+                loss[0] - loss[best] > factor * full_margin
+            }
+        };
+        if decisive {
             out.push((k, best));
         }
     }
