@@ -1477,6 +1477,39 @@ fn second_whole(x: f64) -> f64 {
     if x >= near { near + 1.0 } else { near - 1.0 }
 }
 
+/// The distance of coordinate `x` to its nearest whole pixel where it is
+/// not settled ([`SETTLED_PX`]), else 0: the weight of the second-nearest
+/// pixel in the bilinear sample at `x`.
+fn unsettled_offset(x: f64) -> f64 {
+    if settled(x) {
+        0.0
+    } else {
+        (x - x.round()).abs()
+    }
+}
+
+/// The bilinear sample between the four candidates of
+/// [`second_pixel_captures`] (their values `samples`, indexed `row + 2 col`
+/// by whether the axis moves to the second-nearest pixel) with the second
+/// pixels' weights `off` per axis, and the sum of its squared weights (the
+/// factor of one pixel's noise variance it keeps).
+fn bilinear_between(samples: [f64; 4], off: [f64; 2]) -> (f64, f64) {
+    let weight = |j: usize| {
+        let axis = |a: usize| {
+            if j & (1 << a) != 0 {
+                off[a]
+            } else {
+                1.0 - off[a]
+            }
+        };
+        axis(0) * axis(1)
+    };
+    (0..4).fold((0.0, 0.0), |(x, w2), j| {
+        let w = weight(j);
+        (x + w * samples[j], w2 + w * w)
+    })
+}
+
 /// Whether coordinate `x` is within [`SETTLED_PX`] of a whole pixel.
 fn settled(x: f64) -> bool {
     (x - x.round()).abs() <= SETTLED_PX
@@ -1615,12 +1648,10 @@ fn second_pixel_captures(
                 }
             }
         }
+        // (mean, the variance of one increment about it, the count)
         (count >= 2).then(|| {
             let mean = sum / count as f64;
-            (
-                mean,
-                (mean.max(0.0) + read_var) * (1.0 + 1.0 / count as f64),
-            )
+            (mean, mean.max(0.0) + read_var, count)
         })
     };
     let mut out = Vec::new();
@@ -1630,20 +1661,29 @@ fn second_pixel_captures(
         let mut judged = 0usize;
         // the points' mean distance of each axis to its nearest pixel
         let mut off_whole = [0.0f64; 2];
+        // the loss of the capture's charge between the candidates, at the
+        // path's position
+        let mut between = 0.0f64;
         for (&i, s) in pixels.iter().zip(&sums) {
             let (pr, pc) = position(k, i);
             if settled(pr) && settled(pc) {
                 continue;
             }
-            let Some((t, var)) = s.and_then(|s| reference(k, i, s)) else {
+            let Some((t, pixel_var, count)) = s.and_then(|s| reference(k, i, s)) else {
                 continue;
             };
+            // the residual's variance: the increment's and the reference's
+            let var = pixel_var * (1.0 + 1.0 / count as f64);
             let mut terms = [0.0f64; 4];
+            let mut samples = [0.0f64; 4];
             let mut all = true;
-            for (j, term) in terms.iter_mut().enumerate() {
+            for (j, (term, sample)) in terms.iter_mut().zip(&mut samples).enumerate() {
                 let (r, c) = (candidate(pr, j & 1 == 1), candidate(pc, j & 2 == 2));
                 match increment(k, r, c) {
-                    Some(x) => *term = global::huber_loss_z2((x - t).powi(2) / var, huber_k),
+                    Some(x) => {
+                        *term = global::huber_loss_z2((x - t).powi(2) / var, huber_k);
+                        *sample = x;
+                    }
                     None => all = false,
                 }
             }
@@ -1652,8 +1692,14 @@ fn second_pixel_captures(
                 for (l, t) in loss.iter_mut().zip(terms) {
                     *l += t;
                 }
-                off_whole[0] += (pr - pr.round()).abs();
-                off_whole[1] += (pc - pc.round()).abs();
+                let off = [unsettled_offset(pr), unsettled_offset(pc)];
+                if prior == WholePixelPrior::ByDistanceToHalf {
+                    let (x, w2) = bilinear_between(samples, off);
+                    let var = pixel_var * (w2 + 1.0 / count as f64);
+                    between += global::huber_loss_z2((x - t).powi(2) / var, huber_k);
+                }
+                off_whole[0] += off[0];
+                off_whole[1] += off[1];
                 judged += 1;
             }
         }
@@ -1665,10 +1711,16 @@ fn second_pixel_captures(
         let full_margin = WHOLE_PIXEL_SIGMA * (2.0 * points).sqrt();
         let decisive = match prior {
             // the move must be significant and explain most of the nearest
-            // pixel's misfit above what the reference leaves (1 per point)
+            // pixel's misfit above what the reference leaves (1 per point):
+            // a motion between pixels (continuous, or blurred within the
+            // capture) leaves both candidates off alike, and either serves
             WholePixelPrior::Nearest => {
                 loss[0] - loss[best] > full_margin && loss[best] - points < 0.5 * (loss[0] - points)
             }
+            // the move must win by the margin, and the capture's charge must
+            // fit the second pixel better than the charge between the two at
+            // the path's position does (a continuous motion, which the
+            // nearest pixel serves as well as the second)
             WholePixelPrior::ByDistanceToHalf => {
                 // the moved axis nearest a whole pixel sets the margin
                 let factor = (0..2)
@@ -1678,7 +1730,7 @@ fn second_pixel_captures(
                         ((0.5 - off) / (0.5 - SETTLED_PX)).clamp(0.0, 1.0)
                     })
                     .fold(0.0, f64::max);
-                loss[0] - loss[best] > factor * full_margin
+                loss[0] - loss[best] > factor * full_margin && loss[best] < between
             }
         };
         if decisive {
