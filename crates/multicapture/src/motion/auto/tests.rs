@@ -135,6 +135,19 @@ fn synthesize(
     motion: &Motion,
     seed: u64,
 ) -> Synthetic {
+    synthesize_at(scene, (rows, cols), n, motion, seed, MU)
+}
+
+/// [`synthesize`] at `electrons_per_level` electrons per scene level per
+/// capture.
+fn synthesize_at(
+    scene: &Plane,
+    (rows, cols): (usize, usize),
+    n: usize,
+    motion: &Motion,
+    seed: u64,
+    electrons_per_level: f64,
+) -> Synthetic {
     let m = MARGIN as f64;
     let mut truth = Array4::<f32>::zeros((n, rows, cols, 2));
     let mut mean = Array3::<f64>::zeros((n, rows, cols));
@@ -172,7 +185,7 @@ fn synthesize(
                     }
                 }
                 assert!(!level.is_nan(), "scene too small for the motion");
-                mean[[k, r, c]] = MU * f64::from(level);
+                mean[[k, r, c]] = electrons_per_level * f64::from(level);
             }
         }
     }
@@ -621,6 +634,49 @@ fn whole_pixel_global_steps_are_read_at_their_pixels() {
         est.global_significant, est.global_group
     );
     assert_eq!(on_pixel, N);
+}
+
+/// The global path's whole pixels in low light: the scene steps by
+/// `round(k / 4)` pixels on both axes, so four captures sit exactly half-way
+/// along the path that the groups' fits interpolate, and the others a
+/// quarter of a pixel from it. At 5 photons per level (1.25 e- per level
+/// against 60 e- of read noise) each capture's choice is weak evidence; a
+/// reference holding the captures that share a read with the judged one
+/// pushes the choice off the pixel the point stays at, and moved a capture
+/// a quarter of a pixel from its step to the wrong pixel (seeds 2 and 3 of
+/// `reproduce robustness`'s whole-pixel lena). Every capture of every seed
+/// must be read at its truth pixel.
+#[test]
+fn whole_pixel_global_steps_in_low_light_are_read_at_their_pixels() {
+    let scene = sharp_texture(SIZE + 2 * MARGIN, SIZE + 2 * MARGIN, 8);
+    let steps: Vec<[f64; 2]> = (0..N)
+        .map(|k| {
+            let s = (k as f64 / 4.0).round();
+            [s, s]
+        })
+        .collect();
+    let opts = AutoMotionOptions {
+        model: GlobalModelKind::Translation,
+        global_group: Some(4),
+        local: false,
+        ..AutoMotionOptions::default()
+    };
+    for seed in [31, 32, 33] {
+        let motion = Motion::Global(translations(&steps));
+        let syn = synthesize_at(&scene, (SIZE, SIZE), N, &motion, seed, 1.25);
+        let (est, _, _) = run("whole-pixel global steps, 5 photons", &syn, &opts);
+        let (r, c) = (SIZE / 2, SIZE / 2);
+        let off: Vec<usize> = (0..N)
+            .filter(|&k| {
+                (0..2).any(|a| est.displacement[[k, r, c, a]].round() != syn.truth[[k, r, c, a]])
+            })
+            .collect();
+        assert!(
+            off.is_empty(),
+            "seed {seed}: captures {off:?} off their truth pixel (significant {})",
+            est.global_significant
+        );
+    }
 }
 
 #[test]
