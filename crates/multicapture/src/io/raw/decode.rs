@@ -27,8 +27,27 @@ fn decoder_error(path: &Path, e: impl std::fmt::Display) -> Error {
     )
 }
 
-/// Decodes `path`; with `dummy` only the metadata, not the pixels.
+/// Decodes `path`; with `dummy` only the metadata, not the pixels. The
+/// decoder panics on some inputs it does not handle (rawler 0.8 stops at a
+/// `todo!()` on a raw IFD whose photometric interpretation is not CFA,
+/// linear raw or black-is-zero); a panic is caught and is the file's
+/// format error, so that a bad file never ends the process.
 fn decode(path: &Path, dummy: bool) -> Result<(RawImage, RawFrameInfo)> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        decode_unguarded(path, dummy)
+    }))
+    .unwrap_or_else(|panic| {
+        let why = panic
+            .downcast_ref::<&str>()
+            .map(|s| s.to_string())
+            .or_else(|| panic.downcast_ref::<String>().cloned())
+            .unwrap_or_else(|| "an internal error".into());
+        Err(decoder_error(path, format!("the decoder failed ({why})")))
+    })
+}
+
+/// [`decode`] without its guard against the decoder's panics.
+fn decode_unguarded(path: &Path, dummy: bool) -> Result<(RawImage, RawFrameInfo)> {
     let source = RawSource::new(path).map_err(|e| Error::io(path, e))?;
     let decoder = rawler::get_decoder(&source).map_err(|e| decoder_error(path, e))?;
     let params = RawDecodeParams::default();
@@ -733,6 +752,40 @@ mod tests {
         );
         let e = describe(&dir.path().join("missing.dng")).unwrap_err();
         assert!(matches!(e, Error::Io { .. }), "{e}");
+    }
+
+    /// A fuzz-style regression: a CFA DNG whose raw IFD claims an RGB
+    /// photometric interpretation made rawler 0.8 panic (`todo!()`); it is
+    /// a typed format error.
+    #[test]
+    #[ignore = "needs ../shared/data/raw"]
+    fn a_raw_ifd_the_decoder_does_not_handle_is_an_error_not_a_panic() {
+        let (template, _) = decode(&kdc(), false).unwrap();
+        let RawImageData::Integer(scene) = &template.data else {
+            panic!("the DC50 decodes to integers")
+        };
+        let dir = tempfile::tempdir().unwrap();
+        let good = dir.path().join("good.dng");
+        write_dng(&good, &template, scene.clone(), 0, [1e-4, 1e-6]);
+        describe(&good).unwrap();
+        // PhotometricInterpretation (262), SHORT, count 1, CFA (32803) -> RGB (2)
+        let mut bytes = std::fs::read(&good).unwrap();
+        let cfa_entry = [6u8, 1, 3, 0, 1, 0, 0, 0, 0x23, 0x80];
+        let at = bytes
+            .windows(cfa_entry.len())
+            .position(|w| w == cfa_entry)
+            .expect("the raw IFD's photometric interpretation");
+        bytes[at + 8] = 2;
+        bytes[at + 9] = 0;
+        let bad = dir.path().join("bad.dng");
+        std::fs::write(&bad, &bytes).unwrap();
+        for r in [describe(&bad), decode(&bad, false).map(|(_, i)| i)] {
+            let e = r.unwrap_err();
+            assert!(
+                matches!(e, Error::Format { .. }) && e.to_string().contains("rawler"),
+                "{e}"
+            );
+        }
     }
 
     /// Writes `data` (the template's size and pattern) as an uncompressed
