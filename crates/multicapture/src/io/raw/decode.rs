@@ -754,19 +754,26 @@ mod tests {
         assert!(matches!(e, Error::Io { .. }), "{e}");
     }
 
+    /// The DC50 frame decoded, and its integer samples.
+    fn kdc_image() -> (RawImage, Vec<u16>) {
+        let (image, _) = decode(&kdc(), false).unwrap();
+        let RawImageData::Integer(samples) = &image.data else {
+            panic!("the DC50 decodes to integers")
+        };
+        let samples = samples.clone();
+        (image, samples)
+    }
+
     /// A fuzz-style regression: a CFA DNG whose raw IFD claims an RGB
     /// photometric interpretation made rawler 0.8 panic (`todo!()`); it is
     /// a typed format error.
     #[test]
     #[ignore = "needs ../shared/data/raw"]
     fn a_raw_ifd_the_decoder_does_not_handle_is_an_error_not_a_panic() {
-        let (template, _) = decode(&kdc(), false).unwrap();
-        let RawImageData::Integer(scene) = &template.data else {
-            panic!("the DC50 decodes to integers")
-        };
+        let (template, scene) = kdc_image();
         let dir = tempfile::tempdir().unwrap();
         let good = dir.path().join("good.dng");
-        write_dng(&good, &template, scene.clone(), 0, [1e-4, 1e-6]);
+        write_dng(&good, &template, scene, 0, [1e-4, 1e-6]);
         describe(&good).unwrap();
         // PhotometricInterpretation (262), SHORT, count 1, CFA (32803) -> RGB (2)
         let mut bytes = std::fs::read(&good).unwrap();
@@ -829,10 +836,7 @@ mod tests {
     fn dngs_with_a_noise_profile_give_their_gain_and_read_noise() {
         use rand::SeedableRng;
         use rand_distr::{Distribution, Normal, Poisson};
-        let (template, _) = decode(&kdc(), false).unwrap();
-        let RawImageData::Integer(scene) = &template.data else {
-            panic!("the DC50 decodes to integers")
-        };
+        let (template, scene) = kdc_image();
         let (gain, read, black, white) = (0.5f64, 4.0f64, 64u16, 16383u16);
         let range = f64::from(white - black);
         let s = 1.0 / (gain * range);
